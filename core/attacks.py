@@ -28,6 +28,7 @@ then simplification) live in ``meshlab_filters.attacks``, which also has
 
 from __future__ import annotations
 
+import hashlib
 import math
 import warnings
 from collections.abc import Callable
@@ -360,6 +361,25 @@ def reordering(V: np.ndarray, F: np.ndarray, level: Any = None, seed: int = 0) -
 # --------------------------------------------------------------------------- spectral
 
 
+# The last dense eigenbasis, by Laplacian: the benchmark compresses one mesh at several r
+# (and the copies of every scheme, which share the connectivity), and a 5,000-vertex
+# solve takes about a minute on one core.
+_DENSE_CACHE: dict[str, np.ndarray] = {}
+
+
+def _dense_eigenvectors(L: sp.csr_matrix) -> np.ndarray:
+    """(n, n) eigenvectors of L by ascending eigenvalue; the last one is memoised."""
+    L = L.tocsr()
+    h = hashlib.sha256()
+    for part in (np.asarray(L.shape), L.indptr, L.indices, L.data):
+        h.update(np.ascontiguousarray(part).tobytes())
+    digest = h.hexdigest()
+    if digest not in _DENSE_CACHE:
+        _DENSE_CACHE.clear()
+        _DENSE_CACHE[digest] = np.linalg.eigh(L.toarray())[1]
+    return _DENSE_CACHE[digest]
+
+
 def _smallest_eigenvectors(L: sp.csr_matrix, r: int) -> np.ndarray:
     """(n, r): the eigenvectors of the symmetric PSD matrix L with the r smallest eigenvalues.
 
@@ -377,8 +397,7 @@ def _smallest_eigenvectors(L: sp.csr_matrix, r: int) -> np.ndarray:
                 f"large (limit {SPARSE_EIGSH_MAX_R} above {DENSE_EIGH_HARD_LIMIT} vertices); "
                 "simplify the mesh first (the paper uses 10,000 faces) or use a smaller r"
             )
-        _, B = np.linalg.eigh(L.toarray())
-        return B[:, :r]
+        return _dense_eigenvectors(L)[:, :r]
     if r > SPARSE_EIGSH_WARN_R:
         warnings.warn(
             f"spectral_compression: {r} eigenvectors of a {n}-vertex Laplacian; this is slow",

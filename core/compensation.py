@@ -32,22 +32,36 @@ KRYLOV_DEPTH = 8
 TRIM_SIGMAS = 4.0
 
 
-def normal_regressors(V: np.ndarray, F: np.ndarray, normals: np.ndarray,
-                      depth: int = KRYLOV_DEPTH) -> np.ndarray:
-    """(m, 13 + 3·depth) regressors of the normal field s = n·(V̂ − V).
-
-    Columns: n_c·v_d (9, affine pose), n_c (3, translation), 1 (normal offset), and
-    n_c·(P^j V − V)_c for j = 1..depth, c = x, y, z (filters of the host).
-    """
+def host_filters(V: np.ndarray, F: np.ndarray, depth: int = KRYLOV_DEPTH) -> list[np.ndarray]:
+    """The Krylov family of the host: [P^j V − V for j = 1..depth], each (m, 3)."""
     P = averaging_operator(F, len(V))
-    cols = [normals[:, [c]] * V[:, [d]] for c in range(3) for d in range(3)]
-    cols.append(normals)
-    cols.append(np.ones((len(V), 1)))
+    out = []
     X = V
     for _ in range(depth):
         X = P @ X
-        cols.append(normals * (X - V))
+        out.append(X - V)
+    return out
+
+
+def field_regressors(V: np.ndarray, direction: np.ndarray, filters: list[np.ndarray]
+                     ) -> np.ndarray:
+    """(m, 13 + 3·len(filters)) regressors of a field s = d·(V̂ − V) read along ``direction``.
+
+    Columns: d_c·v_d (9, affine pose), d_c (3, translation), 1 (offset along d: an
+    inflation when d is the normal), and d_c·(P^j V − V)_c for each host filter, c = x,
+    y, z. ``direction``: (m, 3), the unit normals or any per-vertex direction field.
+    """
+    cols = [direction[:, [c]] * V[:, [d]] for c in range(3) for d in range(3)]
+    cols.append(direction)
+    cols.append(np.ones((len(V), 1)))
+    cols += [direction * X for X in filters]
     return np.hstack(cols)
+
+
+def normal_regressors(V: np.ndarray, F: np.ndarray, normals: np.ndarray,
+                      depth: int = KRYLOV_DEPTH) -> np.ndarray:
+    """(m, 13 + 3·depth) regressors of the normal field s = n·(V̂ − V)."""
+    return field_regressors(V, normals, host_filters(V, F, depth))
 
 
 def remove_band(values: np.ndarray, vertices: list[np.ndarray], bases: list[np.ndarray]
@@ -69,35 +83,38 @@ def remove_band(values: np.ndarray, vertices: list[np.ndarray], bases: list[np.n
 CLEAN_RATIO = 1e-3
 
 
-def compensated_normal_field(V0: np.ndarray, F0: np.ndarray, normals: np.ndarray,
-                             V_hat: np.ndarray, known: np.ndarray,
-                             vertices: list[np.ndarray], bases: list[np.ndarray],
-                             depth: int = KRYLOV_DEPTH) -> tuple[np.ndarray, np.ndarray]:
-    """Residual of the normal field s = n·(V̂ − V) after the compensation fit.
+def is_untouched(s: np.ndarray, rows: np.ndarray, vertices: list[np.ndarray],
+                 bases: list[np.ndarray]) -> bool:
+    """Does the normal field s (m,) lie in the band, i.e. was only the watermark added?"""
+    s_out = remove_band(s, vertices, bases)
+    return bool((s_out[rows] ** 2).sum() <= CLEAN_RATIO * (s[rows] ** 2).sum())
 
-    V0: original (m, 3); normals: (m, 3) unit normals of the original; V_hat: suspect
-    resampled on the original's vertices (m, 3); known: (m,) bool, vertices the
-    remeshing could place; vertices/bases: the sub-meshes and their band vectors.
 
-    The watermark lives entirely inside the band, so the energy of s outside the band
-    tells whether the host was touched. An untouched copy (exact, float32-rounded, only
-    moved) is returned as it is: any fit would absorb a little of the watermark — about
+def compensated_field(V0: np.ndarray, direction: np.ndarray, V_hat: np.ndarray,
+                      rows: np.ndarray, filters: list[np.ndarray], *, untouched: bool
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Residual of the field s = d·(V̂ − V) after the compensation fit.
+
+    V0: original (m, 3); direction: (m, 3) per-vertex reading direction (the original's
+    unit normals, or the tangent field of ``meshmark.watermark.tangent_field``); V_hat:
+    suspect on the original's vertices (m, 3); rows: (m,) bool, the vertices to use
+    (placed by the remeshing and referenced); filters: ``host_filters`` of the original;
+    untouched: the suspect is the watermarked mesh itself, only moved (``is_untouched``):
+    then no fit is made, since any fit absorbs a little of the watermark — about
     (regressors / band slots) of it, which matters on small meshes with long payloads.
-    Otherwise the regressors are fitted on the whole field (a fit on the out-of-band part
-    alone was measured worse after simplification: there the attack's high-frequency
-    error is not shaped like its low-frequency one).
+    The fit is made on the whole field (a fit on the out-of-band part alone was measured
+    worse after simplification: there the attack's high-frequency error is not shaped
+    like its low-frequency one).
 
     Returns (residual (m,), reliable (m,) bool): vertices whose residual is an outlier
     (beyond ``TRIM_SIGMAS`` robust deviations — a ray that hit the wrong sheet near a
-    crop, a collapsed feature) are not reliable and should carry no vote. Unknown or
-    unreferenced rows of the residual are 0 and not reliable.
+    crop, a collapsed feature) are not reliable and should carry no vote. Rows left out
+    are 0 in the residual and not reliable.
     """
-    rows = known & referenced_mask(F0, len(V0))
-    s = np.where(rows, ((V_hat - V0) * normals).sum(axis=1), 0.0)
-    s_out = remove_band(s, vertices, bases)
-    if (s_out[rows] ** 2).sum() <= CLEAN_RATIO * (s[rows] ** 2).sum():
+    s = np.where(rows, ((V_hat - V0) * direction).sum(axis=1), 0.0)
+    if untouched:
         return s, rows.copy()  # nothing attacked: no vertex is an outlier
-    X = normal_regressors(V0, F0, normals, depth)[rows]
+    X = field_regressors(V0, direction, filters)[rows]
     scale = np.linalg.norm(X, axis=0)
     scale[scale == 0] = 1.0
     X = X / scale
@@ -110,6 +127,22 @@ def compensated_normal_field(V0: np.ndarray, F0: np.ndarray, normals: np.ndarray
         coef, *_ = np.linalg.lstsq(X[keep], s[rows][keep], rcond=None)
         r[rows] = s[rows] - X @ coef
     return r, inliers
+
+
+def compensated_normal_field(V0: np.ndarray, F0: np.ndarray, normals: np.ndarray,
+                             V_hat: np.ndarray, known: np.ndarray,
+                             vertices: list[np.ndarray], bases: list[np.ndarray],
+                             depth: int = KRYLOV_DEPTH) -> tuple[np.ndarray, np.ndarray]:
+    """``compensated_field`` along the original's normals, deciding ``untouched`` itself.
+
+    known: (m,) bool, vertices the remeshing could place; vertices/bases: the sub-meshes
+    and their (n_p, r_p) orthonormal band vectors.
+    """
+    rows = known & referenced_mask(F0, len(V0))
+    s = np.where(rows, ((V_hat - V0) * normals).sum(axis=1), 0.0)
+    untouched = is_untouched(s, rows, vertices, bases)
+    filters = [] if untouched else host_filters(V0, F0, depth)
+    return compensated_field(V0, normals, V_hat, rows, filters, untouched=untouched)
 
 
 def _inliers(r: np.ndarray, rows: np.ndarray) -> np.ndarray:

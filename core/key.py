@@ -36,6 +36,9 @@ class Key:
     watermark: (k,) int8 of ±1.
     band_checksum: (P,) float per sub-mesh, see ``meshmark.spectral.band_checksum``.
     alpha: absolute strength (mesh units) = strength × bbox diagonal.
+    tangent: gain of the ``meshmark`` scheme's tangential displacement along
+    ``meshmark.watermark.tangent_field`` (0 = purely normal; keys written before it
+    existed read as 0).
     """
 
     scheme: str
@@ -51,6 +54,7 @@ class Key:
     message: str | None = None
     ecc: dict[str, Any] | None = None
     adaptive: np.ndarray | None = None
+    tangent: float = 0.0
     created: str = ""
     software: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
@@ -88,6 +92,7 @@ class Key:
             "band_checksum": [round(float(x), 12) for x in self.band_checksum],
             "adaptive": None if self.adaptive is None
             else [round(float(x), 12) for x in self.adaptive],
+            "tangent": float(self.tangent),
             "created": self.created,
             "software": self.software,
             "extra": self.extra,
@@ -153,6 +158,12 @@ class Key:
             adaptive = np.asarray(_float_list(doc, "adaptive"))
             if len(adaptive) != patches:
                 raise KeyFormatError("key field 'adaptive' must have one value per sub-mesh")
+        tangent = doc.get("tangent", 0.0)
+        if isinstance(tangent, bool) or not isinstance(tangent, int | float) \
+                or not math.isfinite(tangent) or tangent < 0:
+            raise KeyFormatError(f"key field 'tangent' must be a number >= 0, got {tangent!r}")
+        if tangent > 0 and scheme != "meshmark":
+            raise KeyFormatError("key field 'tangent' is for the 'meshmark' scheme only")
         strength = _positive_float(doc, "strength")
         alpha = _positive_float(doc, "alpha")
         band = _positive_float(doc, "band")
@@ -173,6 +184,7 @@ class Key:
             message=message,
             ecc=ecc,
             adaptive=adaptive,
+            tangent=float(tangent),
             created=str(doc.get("created", "")),
             software=str(doc.get("software", "")),
             extra=dict(doc.get("extra") or {}),

@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 
 from . import __version__
-from .compensation import compensated_normal_field
+from .compensation import compensated_field, host_filters, is_untouched
 from .detector import DEFAULT_THRESHOLD, detect
 from .errors import KeyMismatchError, MeshmarkError, PayloadError
 from .key import Key
-from .keyed import keyed_signs
+from .keyed import keyed_signs, keyed_uniform
 from .mesh import (
     bbox_diagonal,
     connectivity_digest,
@@ -48,6 +48,15 @@ DEFAULT_SCHEME = "meshmark"
 DEFAULT_STRENGTH = 0.00065
 # Sub-meshes with more missing vertices than this carry no vote (SPEC §3).
 MAX_MISSING_FRACTION = 0.75
+# RMS of the ``meshmark`` scheme's tangential displacement relative to its normal one.
+# MRMS, the benchmark's distortion budget, hardly sees motion along the surface, and the
+# xyz schemes spend it: the paper's (1, 1, 1) offset is on average 2/3 tangential, √2
+# times its normal part, which is why they beat a purely normal mark under strong
+# Gaussian noise at equal MRMS (docs/RESULTS.md). √2 matches them. The tangential part is
+# read only when the suspect keeps the vertex correspondence (remeshing projects it out).
+DEFAULT_TANGENT = 2.0 ** 0.5
+# Tangential-channel rows with |τ|² below this (normal ∥ the keyed axis) are not read.
+MIN_TANGENT_WEIGHT = 1e-3
 
 
 @dataclass
@@ -93,11 +102,29 @@ def _direction(scheme: Scheme, normals: np.ndarray) -> np.ndarray:
     return np.ones_like(normals)
 
 
+def tangent_field(normals: np.ndarray, seed: int) -> np.ndarray:
+    """(m, 3) tangent field τ = u − (u·n) n of a keyed unit axis u (|τ| = sin ∠(u, n)).
+
+    Smooth wherever the normals are, and never renormalised, so that it fades out
+    instead of flipping where the normal is parallel to u.
+    """
+    u = 2.0 * keyed_uniform(seed, "tangent", 3) - 1.0
+    u /= np.linalg.norm(u)
+    return u - (normals @ u)[:, None] * normals
+
+
+def tangent_gain(tau: np.ndarray, used: np.ndarray, tangent: float) -> float:
+    """Gain g so that the RMS of g·|τ| over the used vertices is ``tangent``."""
+    ms = float((tau[used] ** 2).sum(axis=1).mean()) if used.any() else 0.0
+    return tangent / ms ** 0.5 if ms > 0 else 0.0
+
+
 def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BITS,
           message: str | None = None, strength: float = DEFAULT_STRENGTH,
           patch_size: int = DEFAULT_PATCH_SIZE, band: float = DEFAULT_BAND,
           scheme: str = DEFAULT_SCHEME, adaptive: bool | np.ndarray | None = None,
-          progress: Progress | None = None) -> tuple[np.ndarray, Key]:
+          tangent: float | None = None, progress: Progress | None = None
+          ) -> tuple[np.ndarray, Key]:
     """Watermark a mesh. Returns ``(V_w (m,3) float64, key)``; V_w keeps the vertex order.
 
     V: (m, 3) float64 positions; F: (t, 3) int64 triangles.
@@ -109,6 +136,8 @@ def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BI
     adaptive: True for the paper's adaptive strength (§4.2: per sub-mesh, α lower where
     the nonlinear diffusion measure is high, higher where it is low, at equal total
     distortion; see ``adaptive_factors``), or explicit (P,) multipliers of α.
+    tangent: ``meshmark`` scheme only — RMS of the displacement along a keyed tangent field
+    relative to the normal one (default ``DEFAULT_TANGENT``; 0 for a purely normal mark).
     progress: called as progress(done, total) over the sub-meshes.
     """
     V, F = validate_mesh(V, F)
@@ -119,6 +148,13 @@ def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BI
         raise MeshmarkError(f"strength must be a positive number, got {strength}")
     if patch_size < 8:
         raise MeshmarkError(f"patch size must be at least 8 vertices, got {patch_size}")
+    if tangent is None:
+        tangent = DEFAULT_TANGENT if sch.direction == "normal" else 0.0
+    if not (np.isfinite(tangent) and tangent >= 0.0):
+        raise MeshmarkError(f"tangent must be a number >= 0, got {tangent}")
+    if tangent > 0 and sch.direction != "normal":
+        raise MeshmarkError(f"the {sch.name!r} scheme already moves vertices along x, y and z; "
+                            "tangent applies to the 'meshmark' scheme only")
     ecc_info: dict[str, Any] | None = None
     if message is not None:
         from .payload import encode_message
@@ -151,6 +187,11 @@ def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BI
     diag = bbox_diagonal(V, referenced_mask(F, len(V)))
     alpha = float(strength) * diag
     direction = _direction(sch, frame.normals)
+    gain = 0.0
+    if tangent > 0:
+        tau = tangent_field(frame.normals, seed)
+        gain = tangent_gain(tau, referenced_mask(F, len(V)), tangent)
+        direction = direction + gain * tau
 
     V_w = V.copy()
     wm = watermark.astype(np.float64)
@@ -165,7 +206,7 @@ def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BI
         scheme=sch.name, seed=int(seed), watermark=watermark.astype(np.int8),
         strength=float(strength), alpha=alpha, patch_size=int(patch_size), band=float(band),
         labels=labels, fingerprint=fingerprint(V, F), band_checksum=frame.checksums,
-        message=message, ecc=ecc_info, adaptive=adaptive,
+        message=message, ecc=ecc_info, adaptive=adaptive, tangent=gain,
         created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         software=f"meshmark {__version__}",
     )
@@ -284,7 +325,10 @@ def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray
             "library that disagrees with the one used at embedding"
         )
     V_hat, missing, reg_info = align_suspect(V0, F0, Vs, Fs)
-    soft = extract_soft(sch, key, V0, F0, V_hat, missing, frame)
+    # normal-ray remeshing places vertices on the original's normal lines: nothing
+    # tangential survives it, so the tangential channel is read only with a correspondence
+    soft = extract_soft(sch, key, V0, F0, V_hat, missing, frame,
+                        tangential=reg_info.get("method") != "icp+remesh")
     det = detect(np.where(soft >= 0, 1, -1), key.watermark, threshold=threshold, seed=key.seed)
     message = None
     if key.message is not None and key.ecc is not None:
@@ -335,47 +379,105 @@ def align_suspect(V0: np.ndarray, F0: np.ndarray, Vs: np.ndarray, Fs: np.ndarray
 RIDGE = 1.0
 
 
-def partial_projection(B_known: np.ndarray, s_known: np.ndarray, missing_fraction: float
-                       ) -> np.ndarray:
+def partial_projection(B_known: np.ndarray, s_known: np.ndarray, missing_fraction: float,
+                       w_known: np.ndarray | None = None) -> np.ndarray:
     """Band coefficients (r,) of a field seen only on some vertices: ridge least squares.
 
     B_known: (n_k, r) band vectors restricted to the known vertices; s_known: (n_k,).
+    w_known: (n_k,) weights of a field read as s = w·(B x) + √w·noise (the tangential
+    channel, w = |τ|²): the weighted solve (Bᵀ W B) x = Bᵀ s. None: w = 1.
     """
-    G = B_known.T @ B_known
+    G = B_known.T @ B_known if w_known is None else B_known.T @ (w_known[:, None] * B_known)
     lam = RIDGE * missing_fraction * float(np.trace(G)) / max(len(G), 1)
     return np.linalg.solve(G + lam * np.eye(len(G)), B_known.T @ s_known)
 
 
+@dataclass
+class Channel:
+    """One reading of the band field: residual s (m,), usable rows, weights, gain."""
+
+    field: np.ndarray
+    missing: np.ndarray              # (m,) bool, rows without a vote
+    gain: float = 1.0                # amplitude of the mark in this channel, units of α
+    weight: np.ndarray | None = None  # (m,) w of ``partial_projection``; None = 1
+
+
 def extract_soft(sch: Scheme, key: Key, V0: np.ndarray, F0: np.ndarray, V_hat: np.ndarray,
-                 missing: np.ndarray, frame: SpectralFrame) -> np.ndarray:
-    """(k,) soft bit estimates: per bit, the mean despread band response (units of α)."""
-    k = key.bits
+                 missing: np.ndarray, frame: SpectralFrame, tangential: bool = False
+                 ) -> np.ndarray:
+    """(k,) soft bit estimates: per bit, the mean despread band response (units of α).
+
+    tangential: the suspect's vertices correspond to the original's (no remeshing), so a
+    ``meshmark`` key's tangential channel is read too and combined with the normal one,
+    each weighted by its inverse noise variance.
+    """
     direction = _direction(sch, frame.normals)
+    bases = [b.B for b in frame.bases]
     if sch.compensate:
-        field_, reliable = compensated_normal_field(
-            V0, F0, frame.normals, V_hat, ~missing, frame.vertices,
-            [b.B for b in frame.bases])
-        missing = missing | ~reliable
+        rows = ~missing & referenced_mask(F0, len(V0))
+        s = np.where(rows, ((V_hat - V0) * frame.normals).sum(axis=1), 0.0)
+        untouched = is_untouched(s, rows, frame.vertices, bases)
+        filters = [] if untouched else host_filters(V0, F0)
+        field_, reliable = compensated_field(V0, frame.normals, V_hat, rows, filters,
+                                             untouched=untouched)
+        channels = [Channel(field_, missing | ~reliable)]
+        if tangential and key.tangent > 0:
+            tau = tangent_field(frame.normals, key.seed)
+            w = (tau ** 2).sum(axis=1)
+            rows_t = rows & (w >= MIN_TANGENT_WEIGHT)
+            field_t, reliable_t = compensated_field(V0, tau, V_hat, rows_t, filters,
+                                                    untouched=untouched)
+            channels.append(Channel(field_t, ~reliable_t, key.tangent, w))
     else:
         # the paper: w = Bᵀ(V̂ − V)/α averaged over x, y and z
-        field_ = ((V_hat - V0) * direction).sum(axis=1) / 3.0
+        channels = [Channel(((V_hat - V0) * direction).sum(axis=1) / 3.0, missing)]
+    readings = [_read_channel(sch, key, frame, ch) for ch in channels]
+    if len(readings) == 1:
+        return readings[0][0]
+    # inverse-variance combination: y_c = x + e_c with var(e_c) ∝ σ_c² / (gain² w̄_c)
+    precision = np.array([factor / max(var, 1e-300) for _, var, factor in readings])
+    if not np.all(np.isfinite(precision)) or precision.sum() <= 0:
+        return readings[0][0]
+    return sum(p * y for p, (y, _, _) in zip(precision, readings, strict=True)) / precision.sum()
+
+
+def _read_channel(sch: Scheme, key: Key, frame: SpectralFrame, ch: Channel
+                  ) -> tuple[np.ndarray, float, float]:
+    """Soft bits (k,) of one channel, its noise variance per row, and its gain factor.
+
+    The noise variance is that of the residual left after fitting the band (weighted
+    for a weighted channel), per degree of freedom. In a weighted channel a sub-mesh's
+    slots vote with its mean weight w̄_p, since their noise variance goes as 1 / w̄_p;
+    the gain factor gain² × (mean vote weight) then scales the channel's precision.
+    """
+    k = key.bits
     sizes = [b.B.shape[1] for b in frame.bases]
     layout = slot_layout(sch, sizes, k, key.seed)
     total = np.zeros(k)
     votes = np.zeros(k)
+    sq, dof, n_votes = 0.0, 0, 0
     for p, (verts, basis) in enumerate(zip(frame.vertices, frame.bases, strict=True)):
-        known = ~missing[verts]
+        known = ~ch.missing[verts]
         if sch.compensate and known.mean() < 1.0 - MAX_MISSING_FRACTION:
             continue
-        s = field_[verts]
         a = key.alpha * (1.0 if key.adaptive is None else key.adaptive[p])
-        if sch.compensate and not known.all():
-            y = partial_projection(basis.B[known], s[known], 1.0 - known.mean())
+        if sch.compensate and (ch.weight is not None or not known.all()):
+            B, s = basis.B[known], ch.field[verts][known]
+            w = None if ch.weight is None else ch.weight[verts][known]
+            x = partial_projection(B, s, 1.0 - known.mean(), w)
         else:
-            y = basis.B.T @ s
-        y = y / a
+            B, s, w = basis.B, ch.field[verts], None
+            x = B.T @ s
+        e = s - (B @ x if w is None else w * (B @ x))
+        sq += float((e ** 2).sum() if w is None else (e ** 2 / w).sum())
+        dof += max(len(s) - len(x), 0)
+        vote = 1.0 if w is None else float(w.mean())
+        y = x / (a * ch.gain)
         bit, chip = layout.patch(p)
         ok = bit >= 0
-        np.add.at(total, bit[ok], chip[ok] * y[ok])
-        np.add.at(votes, bit[ok], 1.0)
-    return np.divide(total, votes, out=np.zeros(k), where=votes > 0)
+        np.add.at(total, bit[ok], vote * chip[ok] * y[ok])
+        np.add.at(votes, bit[ok], vote)
+        n_votes += int(ok.sum())
+    soft = np.divide(total, votes, out=np.zeros(k), where=votes > 0)
+    var = sq / dof if dof > 0 else np.inf
+    return soft, var, ch.gain ** 2 * (float(votes.sum()) / n_votes if n_votes else 0.0)

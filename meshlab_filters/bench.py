@@ -41,6 +41,8 @@ CELL_FORMAT = 1
 WRONG_KEY_OFFSET = 7919
 #: Label of the adaptive-strength variant of the meshmark scheme.
 ADAPTIVE = "meshmark-adaptive"
+#: Label of the meshmark scheme without its tangential part (tangent = 0).
+NORMAL_ONLY = "meshmark-normal"
 #: Modules outside the core whose source changes the results.
 _EXTRA_SOURCES = ("attacks.py", "budget.py", "distance.py", "io.py", "bench_models.py")
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -217,9 +219,12 @@ class ProgressBar:
 
 
 def scheme_options(label: str) -> dict[str, Any]:
-    """embed() options of a scheme label (``meshmark-adaptive`` = meshmark, adaptive=True)."""
+    """embed() options of a scheme label (``meshmark-adaptive`` = meshmark, adaptive=True;
+    ``meshmark-normal`` = meshmark, tangent=0)."""
     if label == ADAPTIVE:
         return {"scheme": "meshmark", "adaptive": True}
+    if label == NORMAL_ONLY:
+        return {"scheme": "meshmark", "tangent": 0.0}
     return {"scheme": label}
 
 

@@ -25,8 +25,9 @@ from meshlab_filters.bench_models import (
 BENCH_MODELS = ["camel", "elephant", "stanford-bunny", "cow", "rocker-arm", "hand_closed"]
 #: ``--quick``: two small paper models.
 QUICK_MODELS = ["cow", "elephant"]
-#: The schemes compared (the adaptive variant is added when the core supports it).
-BENCH_SCHEMES = ["meshmark", "paper", "cayre", "ohbuchi"]
+#: The schemes compared (the adaptive variant is added when the core supports it);
+#: ``meshmark-normal`` is meshmark without its tangential part, to show what it brings.
+BENCH_SCHEMES = ["meshmark", "meshmark-normal", "paper", "cayre", "ohbuchi"]
 QUICK_SCHEMES = ["meshmark", "paper"]
 #: ``--quick``: one level of a few standard attacks.
 QUICK_STANDARD: dict[str, list[Any]] = {

@@ -72,6 +72,16 @@ def _positive(kind: Callable[[str], Any]) -> Callable[[str], Any]:
     return parse
 
 
+def _non_negative_float(value: str) -> float:
+    try:
+        x = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {value!r}") from None
+    if not (x >= 0 and x < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {value!r}")
+    return x
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="meshmark",
@@ -107,6 +117,10 @@ def build_parser() -> argparse.ArgumentParser:
                    default=meshmark.DEFAULT_SCHEME, help="watermarking scheme")
     p.add_argument("--adaptive", action="store_true",
                    help="adaptive strength per sub-mesh from the diffusion measure (paper §4.2)")
+    p.add_argument("--tangent", type=_non_negative_float, default=None,
+                   help="meshmark scheme: RMS of the displacement along the surface relative "
+                        f"to the normal one (default {meshmark.DEFAULT_TANGENT:.3g}; 0 keeps "
+                        "the mark purely normal, e.g. for textured models)")
     p.add_argument("--force", action="store_true", help="overwrite existing output/key files")
     p.add_argument("--register", action="store_true",
                    help="also store the original and its key in the owner registry")
@@ -157,7 +171,8 @@ def cmd_embed(args: argparse.Namespace) -> int:
     mesh = load_mesh(src)
     seed = args.seed if args.seed is not None else secrets.randbelow(2**31)
     options = dict(seed=seed, bits=args.bits, message=args.message, patch_size=args.patch_size,
-                   band=args.band, scheme=args.scheme, adaptive=args.adaptive or None)
+                   band=args.band, scheme=args.scheme, adaptive=args.adaptive or None,
+                   tangent=args.tangent)
     progress = Progress("embedding", enabled=None if not args.quiet else False)
     achieved = None
     if args.max_mrms is not None:

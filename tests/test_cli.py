@@ -198,3 +198,19 @@ def test_max_mrms_budget_is_met(tmp_path, capsys):
     assert measured <= 0.01 + 1e-9 and measured > 0.009
     assert reported == pytest.approx(measured, rel=1e-3)
     assert meshmark.verify(a.V, a.F, b.V, b.F, meshmark.Key.load(key)).correlation == 1.0
+
+
+def test_embed_tangent_option_sets_the_keys_tangential_gain(tmp_path, capsys):
+    src = shared_mesh("cow.obj")
+    gains = {}
+    for value in ("0", "1.5"):
+        out, key = tmp_path / f"m{value}.obj", tmp_path / f"k{value}.json"
+        assert main(["embed", str(src), str(out), "--key", str(key), "--seed", "3",
+                     "--tangent", value, "--quiet"]) == 0
+        gains[value] = meshmark.Key.load(key).tangent
+        code, doc = verify_json(capsys, src, out, key)
+        assert code == 0 and doc["correlation"] == 1.0
+    assert gains["0"] == 0.0 and gains["1.5"] > 0.0
+    code, err = run_error(capsys, ["embed", str(src), str(tmp_path / "x.obj"), "--key",
+                                   str(tmp_path / "x.json"), "--tangent", "-1"])
+    assert code == 2 and "tangent" in err

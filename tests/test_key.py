@@ -52,6 +52,8 @@ def _resigned(doc):
     ("patch_size", 2, "patch_size"),
     ("band_checksum", [1.0], "band_checksum"),
     ("version", 99, "version"),
+    ("tangent", -1.0, "tangent"),
+    ("tangent", "1", "tangent"),
     ("labels", {"encoding": "zlib+base64:int32le", "count": 3, "data": "!!"}, "labels"),
 ])
 def test_each_malformed_field_is_named_in_the_error(key, field, value, match):
@@ -84,3 +86,22 @@ def test_loading_missing_or_empty_key_file_is_a_clear_error(tmp_path):
     (tmp_path / "empty.json").write_text("")
     with pytest.raises(KeyFormatError, match="empty"):
         Key.load(tmp_path / "empty.json")
+
+
+def test_key_without_a_tangent_field_reads_as_a_purely_normal_mark(cow):
+    V, F = cow
+    V_w, key = meshmark.embed(V, F, seed=5, tangent=0.0)
+    doc = json.loads(key.to_json())
+    del doc["tangent"]  # a key written before the field existed
+    old = Key.from_json(_resigned(doc))
+    assert old.tangent == 0.0
+    assert meshmark.verify(V, F, V_w, F, old).correlation == 1.0
+
+
+def test_tangent_gain_on_an_xyz_scheme_key_is_rejected(cow):
+    V, F = cow
+    _, key = meshmark.embed(V, F, seed=5, scheme="paper")
+    doc = json.loads(key.to_json())
+    doc["tangent"] = 1.0
+    with pytest.raises(KeyFormatError, match="tangent"):
+        Key.from_json(_resigned(doc))

@@ -3,7 +3,7 @@ import pytest
 
 import meshmark
 from meshmark import KeyMismatchError, MeshError, PayloadError
-from meshmark.mesh import referenced_mask
+from meshmark.mesh import referenced_mask, vertex_normals
 from meshmark.schemes import SCHEMES
 
 
@@ -125,3 +125,47 @@ def test_adaptive_strength_keeps_total_distortion_and_verifies(cow):
     assert not np.allclose(V_a, V_u)
     back = meshmark.Key.from_json(key.to_json())
     assert meshmark.verify(V, F, V_a, F, back).correlation == 1.0
+
+
+def _normal_and_tangential_rms(V, F, V_w):
+    N = vertex_normals(V, F)
+    D = V_w - V
+    normal = (D * N).sum(axis=1)
+    tangential = D - normal[:, None] * N
+    return np.sqrt((normal ** 2).mean()), np.sqrt((tangential ** 2).sum(axis=1).mean())
+
+
+def test_meshmark_mark_has_a_tangential_part_of_the_requested_rms(cow):
+    V, F = cow
+    V_w, key = meshmark.embed(V, F, seed=5)
+    n_rms, t_rms = _normal_and_tangential_rms(V, F, V_w)
+    assert key.tangent > 0
+    # the band field and |τ| vary independently over the mesh, so the ratio is near,
+    # not at, the target
+    assert t_rms / n_rms == pytest.approx(meshmark.DEFAULT_TANGENT, rel=0.25)
+    V0, key0 = meshmark.embed(V, F, seed=5, tangent=0.0)
+    n0, t0 = _normal_and_tangential_rms(V, F, V0)
+    assert key0.tangent == 0.0 and t0 < 1e-12 * n0
+    np.testing.assert_allclose(n0, n_rms, rtol=1e-12)  # the normal part is unchanged
+
+
+def test_tangential_channel_lowers_bit_errors_under_gaussian_noise(cow):
+    from meshmark.attacks import gaussian_noise
+
+    V, F = cow
+    errors = {}
+    for tangent in (0.0, meshmark.DEFAULT_TANGENT):
+        V_w, key = meshmark.embed(V, F, seed=5, tangent=tangent)
+        errors[tangent] = sum(
+            meshmark.verify(V, F, *gaussian_noise(V_w, F, 0.0095, seed=s), key).bit_errors
+            for s in range(4))
+    # three times the precision in theory (σ² / 3); ask for a clear margin
+    assert errors[meshmark.DEFAULT_TANGENT] < 0.7 * errors[0.0]
+
+
+def test_tangent_is_refused_for_the_xyz_schemes_and_when_negative(cow):
+    V, F = cow
+    with pytest.raises(meshmark.MeshmarkError, match="tangent"):
+        meshmark.embed(V, F, seed=5, scheme="paper", tangent=1.0)
+    with pytest.raises(meshmark.MeshmarkError, match="tangent"):
+        meshmark.embed(V, F, seed=5, tangent=-1.0)
