@@ -94,6 +94,7 @@ def _keep_original_object(obj: bpy.types.Object, scene: bpy.types.Scene) -> bpy.
 def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int = 0, bits: int = 32,
                  message: str | None = None, strength: float | None = None,
                  patch_size: int = 500, band: float = 0.1, scheme: str = "meshmark",
+                 tangential: bool = True,
                  keep_original_object: bool = False, overwrite: bool = False,
                  scene: bpy.types.Scene | None = None,
                  progress: Progress | None = None) -> EmbedResult:
@@ -106,8 +107,10 @@ def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int = 0, bits: i
     (a lost key cannot be recovered). Nothing is changed when anything fails: the
     object is checked, the core runs and both files are written before the vertex
     positions are.
-    ``strength=None`` uses the core's default. Raises ``meshdata.ObjectNotUsable``,
-    ``meshmark.errors.MeshmarkError`` or ``OSError`` with a user-facing message.
+    ``strength=None`` uses the core's default. ``tangential`` False keeps the meshmark
+    scheme's displacement purely along the normals (``tangent=0`` in the core).
+    Raises ``meshdata.ObjectNotUsable``, ``meshmark.errors.MeshmarkError`` or
+    ``OSError`` with a user-facing message.
     """
     core = load_core()
     mesh = meshdata.check_mesh_object(obj)
@@ -132,6 +135,8 @@ def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int = 0, bits: i
         kwargs["bits"] = int(bits)
     if strength is not None and strength > 0:
         kwargs["strength"] = float(strength)
+    if not tangential and scheme == "meshmark":
+        kwargs["tangent"] = 0.0
     V_w, key = core.embed(V, F, **kwargs)
     V_w = np.asarray(V_w, dtype=np.float64)
 

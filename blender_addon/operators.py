@@ -119,6 +119,7 @@ class MESHMARK_OT_embed(Operator):
                     patch_size=_setting(self, context, "patch_size"),
                     band=_setting(self, context, "band"),
                     scheme=_setting(self, context, "scheme"),
+                    tangential=_setting(self, context, "tangential"),
                     keep_original_object=_setting(self, context, "keep_original_object"),
                     overwrite=_setting(self, context, "overwrite"),
                     scene=context.scene,

@@ -65,6 +65,9 @@ class MESHMARK_PT_embed_advanced(_WatermarkPanel, Panel):
         settings = context.scene.meshmark
         layout.prop(settings, "band")
         layout.prop(settings, "scheme")
+        row = layout.row()
+        row.enabled = settings.scheme == "meshmark"
+        row.prop(settings, "tangential")
 
 
 class MESHMARK_PT_verify(_WatermarkPanel, Panel):

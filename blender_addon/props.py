@@ -62,6 +62,13 @@ def embed_properties() -> dict:
             description="Fraction of each patch's spectrum (lowest frequencies) that "
                         "carries the watermark",
         ),
+        "tangential": BoolProperty(
+            name="Tangential Part", default=True,
+            description="meshmark scheme: also move vertices slightly along the surface, "
+                        "which makes the mark much stronger against noise at the same "
+                        "visible distortion. Turn off for textured models whose UVs must "
+                        "not slide",
+        ),
         "scheme": EnumProperty(
             name="Scheme", items=SCHEMES, default="meshmark",
             description="Watermarking scheme",

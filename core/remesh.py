@@ -12,6 +12,11 @@ moved vertices: noise, smoothing, quantisation, the watermark itself), vertex i 
 displacement; the watermark displaces vertices along (1, 1, 1), mostly tangentially, so the
 fast path keeps all of its energy where casting would keep about a third on average.
 
+**Pieces of the original.** A re-ordered or cropped copy (even after smoothing or noise)
+keeps the original's faces on its surviving vertices; ``match_vertices`` recovers that
+correspondence exactly, by position or by growing it across faces, and extraction then
+reads those vertices as in the same-connectivity case, tangential motion included.
+
 **Default max_distance** = 4 × the original's mean edge length ``h̄``. Attacks the detector
 survives move the surface by well under that: the noise levels of SPEC §4 (≤ 0.5 % of d̄ per
 coordinate) are below h̄ on the test meshes (0.21 h̄ on stanford-bunny, 0.43 h̄ on igea), and
@@ -237,27 +242,131 @@ def remesh_onto(
 # fraction of the mean edge length of it (the watermark and light attacks move vertices
 # by far less than an edge).
 MATCH_TOLERANCE = 0.25
+# Share of the suspect's vertices a correspondence must reach. Growing across edges
+# cannot reach a piece hanging on by one vertex (a cut through a bow tie); such few
+# vertices are left out (their originals count as missing) rather than cast.
+MIN_MATCHED = 0.9
 
 
 def match_vertices(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray,
-                   F_suspect: np.ndarray) -> np.ndarray | None:
-    """Recover a vertex permutation: (m, 3) suspect positions in the original's order, or None.
+                   F_suspect: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Recover the vertex correspondence of a copy made of the original's own faces.
 
-    Re-ordering (and re-ordering combined with noise, quantization or a pose change that
-    registration undid) keeps every vertex; ray casting would only approximate what is
-    known exactly. When the referenced vertices of both meshes pair up one-to-one within
-    ``MATCH_TOLERANCE`` mean edge lengths, the suspect's own positions are returned
-    (unreferenced original vertices keep their original position); otherwise None.
+    Re-ordering and cropping (alone, or after noise, quantization, smoothing or a pose
+    change that registration undid) keep the surviving vertices and faces of the
+    original; ray casting would only approximate what is known exactly, and near a cut
+    it hits the far side of thin parts. The correspondence is found by position (each
+    suspect vertex within ``MATCH_TOLERANCE`` mean edge lengths of a distinct original
+    one) or, when an attack moved vertices farther than that, grown face by face from
+    the faces that do match by position (``_grow_correspondence``). It is accepted only
+    if it reaches ``MIN_MATCHED`` of the suspect's vertices and every suspect face on
+    matched vertices is a face of the original.
+
+    Returns (V_hat (m, 3), missing (m,) bool) — the suspect's own positions on the
+    matched vertices, the original ones, flagged missing, elsewhere (unreferenced
+    original vertices keep their position and are not missing) — or None.
     """
     used0 = referenced_mask(F_original, len(V_original))
     used1 = referenced_mask(F_suspect, len(V_suspect))
-    if used0.sum() != used1.sum():
+    n1 = int(used1.sum())
+    if n1 == 0 or n1 > used0.sum():
         return None
     tol = MATCH_TOLERANCE * mean_edge_length(V_original, F_original)
-    S = V_suspect[used1]
-    dist, j = cKDTree(S).query(V_original[used0], distance_upper_bound=tol)
-    if not np.isfinite(dist).all() or len(np.unique(j)) != len(j):
+    ids0 = np.flatnonzero(used0)
+    dist, j = cKDTree(V_original[ids0]).query(V_suspect, distance_upper_bound=tol)
+    near = np.where(np.isfinite(dist) & used1, ids0[np.minimum(j, len(ids0) - 1)], -1)
+    to_original = near
+    if (near[used1] < 0).any() or len(np.unique(near[used1])) != n1:
+        to_original = _grow_correspondence(F_original, F_suspect, near, dist)
+        if to_original is None:
+            return None
+    mapped = np.flatnonzero(to_original >= 0)
+    whole = (to_original[F_suspect] >= 0).all(axis=1)
+    if len(mapped) < MIN_MATCHED * n1 or len(np.unique(to_original[mapped])) != len(mapped) \
+            or not _faces_subset(to_original[F_suspect[whole]], F_original):
         return None
-    V_hat = V_original.copy()
-    V_hat[used0] = S[j]
-    return V_hat
+    V_hat = np.asarray(V_original, dtype=np.float64).copy()
+    V_hat[to_original[mapped]] = V_suspect[mapped]
+    missing = used0.copy()
+    missing[to_original[mapped]] = False
+    return V_hat, missing
+
+
+# Seeds of ``_grow_correspondence`` that may fail before it gives up.
+MAX_FAILED_SEEDS = 32
+
+
+def _grow_correspondence(F_original: np.ndarray, F_suspect: np.ndarray, near: np.ndarray,
+                         dist: np.ndarray) -> np.ndarray | None:
+    """(n,) suspect → original vertex map grown across faces (-1 = not reached), or None.
+
+    Seeds: suspect faces whose three vertices' nearest original vertices (``near``, -1 =
+    none close; ``dist`` their distances) form an original face in the same orientation,
+    closest first. From a matched face, the suspect face across each edge u→v (the one
+    holding v→u) is matched to the original face holding V→U, which names the image of
+    its third vertex. A contradiction (a vertex given two images, an image used twice, an
+    edge the original lacks) discards that seed's whole growth — a seed can be wrong
+    after an attack moved vertices by about an edge — and the next seed is tried;
+    after ``MAX_FAILED_SEEDS`` failures the copy is taken as not made of the original's
+    faces (None).
+    """
+    third_o: dict[tuple[int, int], int] = {}
+    for a, b, c in np.asarray(F_original, dtype=np.int64).tolist():
+        third_o[a, b], third_o[b, c], third_o[c, a] = c, a, b
+    faces = np.asarray(F_suspect, dtype=np.int64).tolist()
+    third_s: dict[tuple[int, int], int] = {}
+    for a, b, c in faces:
+        third_s[a, b], third_s[b, c], third_s[c, a] = c, a, b
+    img = np.asarray(near, dtype=np.int64).tolist()
+    to_original = [-1] * len(img)
+    taken: set[int] = set()
+
+    def grow(a: int, b: int, c: int) -> dict[int, int] | None:
+        local = {a: img[a], b: img[b], c: img[c]}
+        if any(to_original[v] >= 0 or t in taken for v, t in local.items()):
+            return None
+        used = set(local.values())
+        stack = [(a, b), (b, c), (c, a)]
+        while stack:
+            u, v = stack.pop()
+            w = third_s.get((v, u))  # the suspect face across edge u→v
+            if w is None:
+                continue
+            target = third_o.get((local[v], local[u]))
+            if target is None:
+                return None  # a face across an edge the original does not have
+            if w in local:
+                if local[w] != target:
+                    return None
+                continue
+            if to_original[w] >= 0 or target in taken or target in used:
+                return None
+            local[w] = target
+            used.add(target)
+            stack += [(u, w), (w, v)]  # the other edges of face (v, u, w)
+        return local
+
+    seeds = [(dist[a] + dist[b] + dist[c], a, b, c) for a, b, c in faces
+             if min(img[a], img[b], img[c]) >= 0 and third_o.get((img[a], img[b])) == img[c]]
+    failed = 0
+    for _, a, b, c in sorted(seeds):
+        if to_original[a] >= 0 or to_original[b] >= 0 or to_original[c] >= 0:
+            continue
+        local = grow(a, b, c)
+        if local is None:
+            failed += 1
+            if failed > MAX_FAILED_SEEDS:
+                return None
+            continue
+        for v, t in local.items():
+            to_original[v] = t
+            taken.add(t)
+    return np.asarray(to_original, dtype=np.int64)
+
+
+def _faces_subset(F: np.ndarray, F_original: np.ndarray) -> bool:
+    """Is every face of F (as a vertex set) a face of F_original?"""
+    a = np.sort(np.asarray(F, dtype=np.int64), axis=1)
+    b = np.sort(np.asarray(F_original, dtype=np.int64), axis=1)
+    both = np.unique(np.vstack([b, a]), axis=0, return_inverse=True)[1].ravel()
+    return bool(np.isin(both[len(b):], both[:len(b)]).all())

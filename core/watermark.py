@@ -352,7 +352,9 @@ def align_suspect(V0: np.ndarray, F0: np.ndarray, Vs: np.ndarray, Fs: np.ndarray
 
     Same connectivity (only positions attacked): the vertex correspondence is known, so
     the pose is undone in closed form and V_hat is the suspect's own vertices. Otherwise
-    register (ICP with scale, affine for anisotropic) and remesh by normal ray casting.
+    register (ICP with scale, affine for anisotropic), then recover the correspondence of
+    a copy made of the original's own faces (re-ordered, cropped, also after smoothing:
+    ``match_vertices``), else remesh by normal ray casting.
     """
     from .pose import undo_pose
 
@@ -364,9 +366,9 @@ def align_suspect(V0: np.ndarray, F0: np.ndarray, Vs: np.ndarray, Fs: np.ndarray
 
     reg = register_to(Vs, Fs, V0, F0)
     info = {"rms": float(reg.rms), "scale": float(reg.scale)}
-    V_hat = match_vertices(V0, F0, reg.V, Fs)
-    if V_hat is not None:
-        return V_hat, np.zeros(len(V0), dtype=bool), {"method": "icp+matching", **info}
+    matched = match_vertices(V0, F0, reg.V, Fs)
+    if matched is not None:
+        return matched[0], matched[1], {"method": "icp+matching", **info}
     V_hat, missing = remesh_onto(V0, F0, reg.V, Fs)
     return V_hat, missing, {"method": "icp+remesh", **info}
 

@@ -210,6 +210,7 @@ def test_embed_on_subdivided_suzanne_changes_only_vertex_positions(suzanne) -> N
 @needs_bpy
 def test_embed_keeps_the_original_as_file_and_hidden_object(suzanne) -> None:
     assert suzanne["key_exists"] and suzanne["original_file_exists"]
+    assert suzanne["key_tangent"] > 0  # the tangential part is on by default
     assert suzanne["original_file_matches"]
     assert suzanne["kept_object"] and suzanne["kept_hidden"] and suzanne["kept_in_collection"]
     assert suzanne["kept_matches"]
@@ -236,6 +237,7 @@ def test_buttons_use_scene_settings_and_the_message_is_decoded(tmp_path: Path) -
     r = run_case("message", tmp_path)
     assert r["embed"]["error"] is None and r["verify"]["error"] is None
     assert r["key_seed"] == 4 and r["key_patch_size"] == 300
+    assert r["key_tangent"] == 0.0  # "Tangential Part" switched off in the panel
     assert not r["kept_collection"]
     assert r["object_key_prop"] == str(tmp_path / "msg.key.json")
     v = r["verdict"]
@@ -283,8 +285,9 @@ def test_panels_draw_without_error_in_every_state(tmp_path: Path) -> None:
     assert {"bits", "seed", "strength", "patch_size", "key_path"} <= set(embed_props)
     assert ("prop", "message") in [tuple(e) for e in
                                    states["message_object_source"]["MESHMARK_PT_embed"]]
-    advanced = [e[1] for e in states["mesh_active"]["MESHMARK_PT_embed_advanced"]]
-    assert advanced == ["band", "scheme"]
+    advanced = [e[1] for e in states["mesh_active"]["MESHMARK_PT_embed_advanced"]
+                if e[0] == "prop"]
+    assert advanced == ["band", "scheme", "tangential"]
 
 
 @needs_bpy

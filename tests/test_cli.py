@@ -211,6 +211,9 @@ def test_embed_tangent_option_sets_the_keys_tangential_gain(tmp_path, capsys):
         code, doc = verify_json(capsys, src, out, key)
         assert code == 0 and doc["correlation"] == 1.0
     assert gains["0"] == 0.0 and gains["1.5"] > 0.0
-    code, err = run_error(capsys, ["embed", str(src), str(tmp_path / "x.obj"), "--key",
-                                   str(tmp_path / "x.json"), "--tangent", "-1"])
-    assert code == 2 and "tangent" in err
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:  # argparse's own usage error
+        main(["embed", str(src), str(tmp_path / "x.obj"), "--key", str(tmp_path / "x.json"),
+              "--tangent", "-1"])
+    assert exit_info.value.code == 2 and "--tangent" in capsys.readouterr().err
+    assert not (tmp_path / "x.obj").exists()

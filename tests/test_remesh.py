@@ -169,3 +169,59 @@ def test_explicit_normals_and_bad_shapes(cow):
         remesh_onto(V, F, V, Fs, normals=N[:10])
     with pytest.raises(MeshError):
         remesh_onto(V, F, V[:, :2], Fs)
+
+
+def _umbrella(V: np.ndarray, F: np.ndarray, iterations: int) -> np.ndarray:
+    from meshmark.attacks import umbrella_smoothing
+
+    return umbrella_smoothing(V, F, iterations)[0]
+
+
+def test_cropped_and_reordered_copy_is_matched_exactly_with_cut_vertices_missing(cow):
+    V, F = cow
+    Vc, Fc, kept = _crop(V, F, 0.3, (1, 0, 0))
+    perm = np.random.default_rng(0).permutation(len(Vc))
+    inv = np.argsort(perm)
+    Vp = Vc[perm] + 1e-4  # re-ordered, slightly moved
+    V_hat, missing = remesh.match_vertices(V, F, Vp, inv[Fc])
+    np.testing.assert_allclose(V_hat[kept], V[kept] + 1e-4, atol=1e-12)
+    cut = np.setdiff1d(np.arange(len(V)), kept)
+    assert not missing[kept].any() and missing[cut].all()
+
+
+def test_smoothed_then_cropped_copy_is_matched_by_growing_across_faces(cow):
+    V, F = cow
+    Vs = _umbrella(V, F, 7)  # moves vertices by up to ~2 mean edges: no positional match
+    moved = np.linalg.norm(Vs - V, axis=1) / mean_edge_length(V, F)
+    assert (moved > remesh.MATCH_TOLERANCE).mean() > 0.5
+    Vc, Fc, kept = _crop(Vs, F, 0.1, (0, 1, 0))
+    got = remesh.match_vertices(V, F, Vc, Fc)
+    assert got is not None
+    V_hat, missing = got
+    found = ~missing[kept]
+    assert found.mean() >= remesh.MIN_MATCHED
+    np.testing.assert_array_equal(V_hat[kept[found]], Vs[kept[found]])
+
+
+def _flip_one_edge(F: np.ndarray) -> np.ndarray:
+    """F with the diagonal of one pair of adjacent triangles flipped (same orientation)."""
+    owner = {}
+    for i, (a, b, c) in enumerate(F.tolist()):
+        for u, v in ((a, b), (b, c), (c, a)):
+            owner[u, v] = i
+    for i, (a, b, c) in enumerate(F.tolist()):
+        j = owner.get((b, a))
+        if j is not None and j != i:
+            (d,) = set(F[j].tolist()) - {a, b}
+            out = F.copy()
+            out[i], out[j] = (a, d, c), (b, c, d)
+            return out
+    raise AssertionError("no interior edge")
+
+
+def test_simplified_or_retriangulated_copy_is_not_matched(cow):
+    V, F = cow
+    assert remesh.match_vertices(V, F, *_simplify(V, F, 0.5)) is None
+    Vs = _umbrella(V, F, 7)
+    assert remesh.match_vertices(V, F, Vs, F[:-1]) is not None  # control: grows
+    assert remesh.match_vertices(V, F, Vs, _flip_one_edge(F[:-1])) is None

@@ -211,6 +211,8 @@ def case_suzanne(out: Path, args: list[str]) -> dict[str, Any]:
         "moved_max": float(np.abs(V1 - V0).max()), "bbox_diagonal": bbox,
         "unchanged": compare_snapshots(before, after),
         "key_exists": key_path.is_file(), "original_file_exists": original_file.is_file(),
+        "key_tangent": json.loads(key_path.read_text()).get("tangent")
+        if key_path.is_file() else None,
         "original_file_matches": bool(original_file.is_file() and np.array_equal(
             read_obj_vertices(original_file), V0)),
         "kept_object": kept_name, "kept_hidden": bool(kept and kept.hide_viewport
@@ -268,6 +270,7 @@ def case_message(out: Path, args: list[str]) -> dict[str, Any]:
     s.message = "ACME Ltd"
     s.seed = 4
     s.patch_size = 300
+    s.tangential = False
     s.key_path = str(out / "msg.key.json")
     s.keep_original_object = False
     res = {"embed": call_op(bpy.ops.meshmark.embed)}
@@ -277,6 +280,7 @@ def case_message(out: Path, args: list[str]) -> dict[str, Any]:
     key = json.loads((out / "msg.key.json").read_text())
     res["key_seed"] = key.get("seed")
     res["key_patch_size"] = key.get("patch_size")
+    res["key_tangent"] = key.get("tangent")
     res["object_key_prop"] = obj.get("meshmark_key")
     return res
 
