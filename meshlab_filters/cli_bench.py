@@ -55,7 +55,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="shared mesh stems (e.g. cow,elephant); larger than 10,000 faces are "
                         "simplified to 10,000")
     p.add_argument("--schemes", type=_names, default=None,
-                   help="meshmark,paper,cayre,ohbuchi,meshmark-adaptive")
+                   help="meshmark,meshmark-normal,paper,cayre,ohbuchi,meshmark-adaptive")
     p.add_argument("--attacks", type=_names, default=None, help="only these attacks")
     p.add_argument("--tables", type=_names, default=None,
                    help="only these tables: standard,table2,noise,table4,table5")

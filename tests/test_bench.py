@@ -103,3 +103,19 @@ def test_plan_lists_every_standard_level_and_the_papers_rows():
     assert [r.level for r in paper if r.table == "table4"] == [500, 400, 300]
     assert [r.level for r in paper if r.table == "table5"] == [(9, 20)]
     assert paper_rows("fandisk", 6475, quick=False)[0].table == "noise"  # no paper numbers
+
+
+def test_scheme_labels_map_to_embed_options_that_the_core_accepts(cow):
+    import meshmark
+    from meshlab_filters.bench import ADAPTIVE, NORMAL_ONLY, scheme_options
+    from meshlab_filters.bench_plan import BENCH_SCHEMES
+
+    assert scheme_options(NORMAL_ONLY) == {"scheme": "meshmark", "tangent": 0.0}
+    assert scheme_options(ADAPTIVE) == {"scheme": "meshmark", "adaptive": True}
+    V, F = cow
+    gains = {}
+    for label in [*BENCH_SCHEMES, ADAPTIVE]:
+        _, key = meshmark.embed(V, F, seed=2, **scheme_options(label))
+        gains[label] = key.tangent
+    assert gains["meshmark"] > 0 and gains[ADAPTIVE] > 0
+    assert gains[NORMAL_ONLY] == gains["paper"] == gains["cayre"] == gains["ohbuchi"] == 0
