@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mesh import averaging_operator, referenced_mask
+from .mesh import averaging_operator
 
 KRYLOV_DEPTH = 8
 # Rows whose residual exceeds this many robust standard deviations are left out of the
@@ -56,12 +56,6 @@ def field_regressors(V: np.ndarray, direction: np.ndarray, filters: list[np.ndar
     cols.append(np.ones((len(V), 1)))
     cols += [direction * X for X in filters]
     return np.hstack(cols)
-
-
-def normal_regressors(V: np.ndarray, F: np.ndarray, normals: np.ndarray,
-                      depth: int = KRYLOV_DEPTH) -> np.ndarray:
-    """(m, 13 + 3·depth) regressors of the normal field s = n·(V̂ − V)."""
-    return field_regressors(V, normals, host_filters(V, F, depth))
 
 
 def remove_band(values: np.ndarray, vertices: list[np.ndarray], bases: list[np.ndarray]
@@ -127,22 +121,6 @@ def compensated_field(V0: np.ndarray, direction: np.ndarray, V_hat: np.ndarray,
         coef, *_ = np.linalg.lstsq(X[keep], s[rows][keep], rcond=None)
         r[rows] = s[rows] - X @ coef
     return r, inliers
-
-
-def compensated_normal_field(V0: np.ndarray, F0: np.ndarray, normals: np.ndarray,
-                             V_hat: np.ndarray, known: np.ndarray,
-                             vertices: list[np.ndarray], bases: list[np.ndarray],
-                             depth: int = KRYLOV_DEPTH) -> tuple[np.ndarray, np.ndarray]:
-    """``compensated_field`` along the original's normals, deciding ``untouched`` itself.
-
-    known: (m,) bool, vertices the remeshing could place; vertices/bases: the sub-meshes
-    and their (n_p, r_p) orthonormal band vectors.
-    """
-    rows = known & referenced_mask(F0, len(V0))
-    s = np.where(rows, ((V_hat - V0) * normals).sum(axis=1), 0.0)
-    untouched = is_untouched(s, rows, vertices, bases)
-    filters = [] if untouched else host_filters(V0, F0, depth)
-    return compensated_field(V0, normals, V_hat, rows, filters, untouched=untouched)
 
 
 def _inliers(r: np.ndarray, rows: np.ndarray) -> np.ndarray:

@@ -158,10 +158,7 @@ class Key:
             adaptive = np.asarray(_float_list(doc, "adaptive"))
             if len(adaptive) != patches:
                 raise KeyFormatError("key field 'adaptive' must have one value per sub-mesh")
-        tangent = doc.get("tangent", 0.0)
-        if isinstance(tangent, bool) or not isinstance(tangent, int | float) \
-                or not math.isfinite(tangent) or tangent < 0:
-            raise KeyFormatError(f"key field 'tangent' must be a number >= 0, got {tangent!r}")
+        tangent = _positive_float(doc, "tangent", zero=True, default=0.0)
         if tangent > 0 and scheme != "meshmark":
             raise KeyFormatError("key field 'tangent' is for the 'meshmark' scheme only")
         strength = _positive_float(doc, "strength")
@@ -251,11 +248,16 @@ def _field(doc: dict[str, Any], name: str, kind: type) -> Any:
     return value
 
 
-def _positive_float(doc: dict[str, Any], name: str) -> float:
+def _positive_float(doc: dict[str, Any], name: str, *, zero: bool = False,
+                    default: float | None = None) -> float:
+    """A finite number > 0 (≥ 0 with ``zero``); ``default`` when the field is absent."""
+    if default is not None and name not in doc:
+        return default
     value = doc.get(name)
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) \
-            or value <= 0:
-        raise KeyFormatError(f"key field {name!r} must be a positive number, got {value!r}")
+            or (value < 0 if zero else value <= 0):
+        kind = "a number >= 0" if zero else "a positive number"
+        raise KeyFormatError(f"key field {name!r} must be {kind}, got {value!r}")
     return float(value)
 
 

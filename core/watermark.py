@@ -34,7 +34,7 @@ from .mesh import (
     vertex_normals,
 )
 from .partition import local_laplacian, partition_vertices, submesh_edges, submesh_vertices
-from .schemes import Scheme, band_count, get_scheme, slot_layout
+from .schemes import Scheme, SlotLayout, band_count, get_scheme, slot_layout
 from .spectral import BandBasis, band_basis, band_checksum
 
 Progress = Callable[[int, int], None]
@@ -433,7 +433,8 @@ def extract_soft(sch: Scheme, key: Key, V0: np.ndarray, F0: np.ndarray, V_hat: n
     else:
         # the paper: w = Bᵀ(V̂ − V)/α averaged over x, y and z
         channels = [Channel(((V_hat - V0) * direction).sum(axis=1) / 3.0, missing)]
-    readings = [_read_channel(sch, key, frame, ch) for ch in channels]
+    layout = slot_layout(sch, [b.B.shape[1] for b in frame.bases], key.bits, key.seed)
+    readings = [_read_channel(sch, key, frame, layout, ch) for ch in channels]
     if len(readings) == 1:
         return readings[0][0]
     # inverse-variance combination: y_c = x + e_c with var(e_c) ∝ σ_c² / (gain² w̄_c)
@@ -443,8 +444,8 @@ def extract_soft(sch: Scheme, key: Key, V0: np.ndarray, F0: np.ndarray, V_hat: n
     return sum(p * y for p, (y, _, _) in zip(precision, readings, strict=True)) / precision.sum()
 
 
-def _read_channel(sch: Scheme, key: Key, frame: SpectralFrame, ch: Channel
-                  ) -> tuple[np.ndarray, float, float]:
+def _read_channel(sch: Scheme, key: Key, frame: SpectralFrame, layout: SlotLayout,
+                  ch: Channel) -> tuple[np.ndarray, float, float]:
     """Soft bits (k,) of one channel, its noise variance per row, and its gain factor.
 
     The noise variance is that of the residual left after fitting the band (weighted
@@ -453,8 +454,6 @@ def _read_channel(sch: Scheme, key: Key, frame: SpectralFrame, ch: Channel
     the gain factor gain² × (mean vote weight) then scales the channel's precision.
     """
     k = key.bits
-    sizes = [b.B.shape[1] for b in frame.bases]
-    layout = slot_layout(sch, sizes, k, key.seed)
     total = np.zeros(k)
     votes = np.zeros(k)
     sq, dof, n_votes = 0.0, 0, 0

@@ -59,27 +59,19 @@ def parse_seed(value: str) -> int:
     return seed
 
 
-def _positive(kind: Callable[[str], Any]) -> Callable[[str], Any]:
+def _positive(kind: Callable[[str], Any], *, zero: bool = False) -> Callable[[str], Any]:
+    """argparse type: a number > 0 (or ≥ 0 with ``zero``), finite."""
     def parse(value: str) -> Any:
         try:
             x = kind(value)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a number, got {value!r}") from None
-        if not x > 0:
-            raise argparse.ArgumentTypeError(f"expected a positive number, got {value!r}")
+        if not (x >= 0 if zero else x > 0) or x == float("inf"):
+            wanted = "a number >= 0" if zero else "a positive number"
+            raise argparse.ArgumentTypeError(f"expected {wanted}, got {value!r}")
         return x
 
     return parse
-
-
-def _non_negative_float(value: str) -> float:
-    try:
-        x = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {value!r}") from None
-    if not (x >= 0 and x < float("inf")):
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {value!r}")
-    return x
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -117,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
                    default=meshmark.DEFAULT_SCHEME, help="watermarking scheme")
     p.add_argument("--adaptive", action="store_true",
                    help="adaptive strength per sub-mesh from the diffusion measure (paper §4.2)")
-    p.add_argument("--tangent", type=_non_negative_float, default=None,
+    p.add_argument("--tangent", type=_positive(float, zero=True), default=None,
                    help="meshmark scheme: RMS of the displacement along the surface relative "
                         f"to the normal one (default {meshmark.DEFAULT_TANGENT:.3g}; 0 keeps "
                         "the mark purely normal, e.g. for textured models)")

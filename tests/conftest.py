@@ -18,6 +18,20 @@ def shared_mesh(name: str) -> Path:
     return path
 
 
+def marked_copy(folder: Path, name: str, target: str, seed: int) -> Path:
+    """Copy shared mesh ``name`` to folder/target and embed it with the CLI.
+
+    Writes folder/marked.<ext> and folder/key.json; returns the folder.
+    """
+    from meshlab_filters.cli import main
+
+    src = folder / target
+    src.write_bytes(shared_mesh(name).read_bytes())
+    assert main(["embed", str(src), str(folder / f"marked{src.suffix}"), "--key",
+                 str(folder / "key.json"), "--seed", str(seed), "--quiet"]) == 0
+    return folder
+
+
 def grid_mesh(n: int = 30, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """A bumpy n×n height-field grid: (V (n², 3), F (2(n−1)², 3))."""
     rng = np.random.default_rng(seed)

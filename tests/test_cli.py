@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 
 import pytest
 
@@ -11,7 +10,7 @@ import meshmark
 from meshlab_filters.cli import main
 from meshlab_filters.io import load_mesh, save_mesh_like
 
-from .conftest import MESHES, shared_mesh
+from .conftest import MESHES, marked_copy, shared_mesh
 
 SHARED = sorted(p.name for p in MESHES.glob("*") if p.suffix in {".obj", ".off", ".ply"})
 
@@ -42,12 +41,7 @@ def test_embed_then_verify_recovers_every_bit_on_every_shared_mesh(name, tmp_pat
 
 @pytest.fixture(scope="module")
 def marked_cow(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("cli")
-    src = folder / "cow.obj"
-    shutil.copy(shared_mesh("cow.obj"), src)
-    assert main(["embed", str(src), str(folder / "marked.obj"), "--key",
-                 str(folder / "key.json"), "--seed", "3", "--quiet"]) == 0
-    return folder
+    return marked_copy(tmp_path_factory.mktemp("cli"), "cow.obj", "cow.obj", 3)
 
 
 def run_error(capsys, argv):

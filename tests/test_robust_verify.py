@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-import shutil
 
 import pytest
 
 from meshlab_filters.cli import main
 
-from .conftest import shared_mesh
+from .conftest import marked_copy
 
 # One level of each family of SPEC §4 (plus the paper's own and re-topology).
 FAMILIES = [
@@ -22,12 +21,7 @@ FAMILIES = [
 
 @pytest.fixture(scope="module")
 def marked(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("robust")
-    src = folder / "max.obj"
-    shutil.copy(shared_mesh("decimated-max.obj"), src)
-    assert main(["embed", str(src), str(folder / "marked.obj"), "--key",
-                 str(folder / "key.json"), "--seed", "17", "--quiet"]) == 0
-    return folder
+    return marked_copy(tmp_path_factory.mktemp("robust"), "decimated-max.obj", "max.obj", 17)
 
 
 def attack_then_verify(folder, capsys, source, name, level, seed):
