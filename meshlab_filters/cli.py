@@ -26,7 +26,7 @@ from meshmark.errors import MeshmarkError
 
 # Sub-command modules that register themselves (see docs/CONTRACTS.md).
 PLUGINS = ("meshlab_filters.cli_attack", "meshlab_filters.cli_registry",
-           "meshlab_filters.cli_bench")
+           "meshlab_filters.cli_bench", "meshlab_filters.cli_batch")
 
 
 class Progress:
