@@ -74,7 +74,7 @@ MAX_MANIFEST_BYTES = 64 << 20
 REPORT_COLUMNS = (
     "item", "status", "present", "correlation", "false_positive_probability", "message",
     "original", "error", "vertices", "bits", "scheme", "output", "key", "registered",
-    "worker", "read_s", "parse_s", "compute_s", "write_s", "total_s",
+    "worker", "read_s", "parse_s", "embed_s", "describe_s", "compute_s", "write_s", "total_s",
 )
 
 OK, FAILED, SKIPPED = "ok", "failed", "skipped"
@@ -328,11 +328,14 @@ def embed_item(work: dict[str, Any]) -> dict[str, Any]:
             t1 = time.perf_counter()
             V_w, key = meshmark.embed(mesh.V, mesh.F, seed=int(work["seed"]),
                                       **work["options"])
+            timings["embed_s"] = time.perf_counter() - t1
             descriptor = None
-            if work.get("describe"):
+            if work.get("describe"):  # the registry's share, on the worker too
                 from meshmark.descriptors import augmented_descriptors
 
+                t2 = time.perf_counter()
                 descriptor = augmented_descriptors(mesh.V, mesh.F)
+                timings["describe_s"] = time.perf_counter() - t2
             timings["compute_s"] = time.perf_counter() - t1
             from meshlab_filters.io import save_mesh_like
 
@@ -393,14 +396,19 @@ def scan_item(work: dict[str, Any]) -> dict[str, Any]:
     ``work``: ``item``, ``data`` (suspect bytes), ``threshold``, ``top``, ``candidates``:
     the registry's descriptor ranking, closest first, each a dict with ``entry`` (the
     :class:`~meshmark.registry.Entry` as a dict), ``distance``, ``data`` (the stored
-    original's bytes) and ``key`` (its key JSON). Same steps as
-    :func:`meshlab_filters.cli_registry.identify_and_verify`: :func:`~meshlab_filters.
-    cli_registry.rerank` by registration residual, then verify the ``top`` first until one
-    reads present. Returns the verdict, ``original`` (entry name or ``None``),
+    original's bytes) and ``key`` (its key JSON), and ``exhaustive``. The steps of
+    :func:`meshlab_filters.cli_registry.identify_and_verify` — :func:`~meshlab_filters.
+    cli_registry.rerank` by registration residual, then verify in that order until one
+    reads present — with one difference: when some re-ranked candidates fit (residual <
+    ``RESIDUAL_FIT``) only those are verified (unless ``exhaustive``). Measured in
+    cli_registry: true originals fit with ≤ 0.03 after every SPEC §4 attack, wrong ones
+    ≥ 0.2; when none was re-ranked or none fits (e.g. an unrelated upload), every
+    candidate is verified as ``verify --registry`` does.
+    Returns the verdict, ``original`` (entry name or ``None``),
     ``original_id``, ``tried`` (attempts) and timings, or a failed row.
     """
     import meshmark
-    from meshlab_filters.cli_registry import Attempt, rerank
+    from meshlab_filters.cli_registry import RESIDUAL_FIT, Attempt, rerank
     from meshmark.registry import Entry, Match
 
     t0 = time.perf_counter()
@@ -422,7 +430,14 @@ def scan_item(work: dict[str, Any]) -> dict[str, Any]:
                 entry = Entry(**e)
                 matches.append(Match(entry, float(cand["distance"])))
                 keys[entry.id] = cand["key"]
-            matches = rerank(suspect.V, suspect.F, matches)[: int(work["top"])]
+            top = int(work["top"])
+            # rerank registers only the candidates close by descriptor: measured, a
+            # registration against a wrong original costs as much as a verify against it
+            # (several seconds for a few thousand vertices), so measuring all is no saving
+            matches = rerank(suspect.V, suspect.F, matches)[:top]
+            fits = [m for m in matches if m.residual is not None and m.residual < RESIDUAL_FIT]
+            if fits and not work.get("exhaustive"):
+                matches = fits  # the plausible originals; the others cannot be the source
             attempts: list[Attempt] = []
             found = None
             for m in matches:
@@ -665,9 +680,13 @@ def dask_client(jobs: int | None, scheduler: str | None) -> Iterator[Any]:
             n = jobs or os.cpu_count() or 1
             with dask.config.set({"distributed.nanny.pre-spawn-environ": one_thread,
                                   "distributed.worker.daemon": False}):
+                # no dashboard; the scheduler's HTTP routes (health, metrics) on a free
+                # port instead of 8787, which another cluster on the machine may hold
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR,
-                                       env=one_thread)
+                                       env=one_thread, host="127.0.0.1",
+                                       scheduler_kwargs={"dashboard": False,
+                                                         "dashboard_address": "127.0.0.1:0"})
             client = Client(cluster)
     except MeshmarkError:
         raise
@@ -1031,8 +1050,9 @@ class ReadBatch:
 
 
     def scan(self, client: Any, suspects: Sequence[Source], registry: str | None,
-             top: int = 5) -> int:
-        """Identify and verify every suspect against the registry; returns the exit code."""
+             top: int = 5, exhaustive: bool = False) -> int:
+        """Identify and verify every suspect against the registry (see :func:`scan_item`);
+        returns the exit code."""
         from meshlab_filters.cli_registry import RERANK_CANDIDATES, registry_distance
         from meshmark.descriptors import DESCRIPTOR_VERSION
         from meshmark.registry import Registry, RegistryError
@@ -1080,6 +1100,7 @@ class ReadBatch:
                             c["entry"]["object_path"] = str(c["entry"]["object_path"])
                         return Task(scan_item, {"item": src.name, "data": ctx["data"],
                                                 "candidates": cands, "top": top,
+                                                "exhaustive": exhaustive,
                                                 "threshold": self.threshold},
                                     context={"source": src, "first": result,
                                              "read_s": ctx["read_s"],

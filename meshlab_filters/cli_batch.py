@@ -140,7 +140,10 @@ def register(subparsers: Any) -> None:
     s.add_argument("--registry", default=None, metavar="DIR",
                    help="registry folder (default: $MESHMARK_REGISTRY or the per-user one)")
     s.add_argument("--top", type=_top, default=5,
-                   help="registered candidates verified per suspect (default 5)")
+                   help="registered candidates considered per suspect (default 5)")
+    s.add_argument("--exhaustive", action="store_true",
+                   help="verify every one of the --top candidates, not only those whose "
+                        "registration fits the suspect")
     _add_threshold(s)
     _common(s)
     s.set_defaults(func=handler)
@@ -200,7 +203,8 @@ def _run(args: argparse.Namespace) -> int:
             if len(reg) == 0:
                 raise RegistryError(f"registry {reg.root} has no entries")
         with batch.dask_client(args.jobs, args.scheduler) as client:
-            code = job.scan(client, suspects, args.registry, top=args.top)
+            code = job.scan(client, suspects, args.registry, top=args.top,
+                            exhaustive=args.exhaustive)
     else:
         manifest = Path(args.manifest)
         if not manifest.is_file():

@@ -2,7 +2,8 @@
 killed then resumed.
 
 Meshes are small height fields made in code (400–900 vertices, patch 100, 16 bits) plus
-the cow, so that the file stays within a few minutes on a loaded 2-core machine.
+the cow (local test only: as a wrong candidate in a scan it costs a slow registration),
+so that the file stays within about three minutes on a loaded 2-core machine.
 """
 
 from __future__ import annotations
@@ -75,7 +76,8 @@ def verify_present(capsys, original: Path, suspect: Path, key: Path) -> bool:
 
 def test_batch_embed_folder_local(tmp_path, capsys):
     src = tmp_path / "lib"
-    write(src / "dome.obj", shape("dome", 22))
+    (src / "cow.obj").parent.mkdir(parents=True)
+    (src / "cow.obj").write_bytes(shared_mesh("cow.obj").read_bytes())
     write(src / "sub" / "wave.off", shape("wave", 24))
     write(src / "sub" / "deep" / "saddle.ply", shape("saddle", 26))
     (src / "garbage.obj").write_bytes(b"\x00\x01garbage\xff" * 40)
@@ -84,12 +86,12 @@ def test_batch_embed_folder_local(tmp_path, capsys):
                                    "--jobs", "1", *FAST, "--json", "--quiet"])
     assert code == 2
     by_item = {r["item"]: r for r in rows}
-    assert sorted(by_item) == ["dome.obj", "garbage.obj", "sub/deep/saddle.ply",
+    assert sorted(by_item) == ["cow.obj", "garbage.obj", "sub/deep/saddle.ply",
                                "sub/wave.off"]
     assert by_item["garbage.obj"]["status"] == "failed"
     err = by_item["garbage.obj"]["error"]
     assert "garbage.obj" in err and "\n" not in err and "meshmark-batch-" not in err
-    for name in ("dome.obj", "sub/wave.off", "sub/deep/saddle.ply"):
+    for name in ("cow.obj", "sub/wave.off", "sub/deep/saddle.ply"):
         row = by_item[name]
         assert row["status"] == "ok" and row["error"] is None
         stem = name.rsplit(".", 1)[0]
@@ -238,7 +240,7 @@ def test_batch_embed_register_and_scan_on_a_dask_cluster(dask_cluster, tmp_path,
     write(src / "dome.obj", shape("dome", 24))
     write(src / "wave.obj", shape("wave", 26))
     write(src / "ridge.off", shape("ridge", 28))
-    (src / "cow.obj").write_bytes(shared_mesh("cow.obj").read_bytes())
+    write(src / "saddle.ply", shape("saddle", 22))
     out, reg = tmp_path / "marked", tmp_path / "registry"
     code, rows = run_json(capsys, ["batch", "embed", str(src), "--out", str(out),
                                    "--register", "--registry", str(reg),
@@ -247,7 +249,7 @@ def test_batch_embed_register_and_scan_on_a_dask_cluster(dask_cluster, tmp_path,
     assert all(r["status"] == "ok" and isinstance(r["registered"], int) for r in rows)
     assert len({r["worker"] for r in rows}) >= 1
     names = sorted(r["item"] for r in rows)
-    assert names == ["cow.obj", "dome.obj", "ridge.off", "wave.obj"]
+    assert names == ["dome.obj", "ridge.off", "saddle.ply", "wave.obj"]
 
     suspects = tmp_path / "crawl"
     suspects.mkdir()
@@ -268,8 +270,12 @@ def test_batch_embed_register_and_scan_on_a_dask_cluster(dask_cluster, tmp_path,
     shutil.copy(src / "dome.obj", suspects / "unmarked-dome.obj")
     expected["unmarked-dome.obj"] = None
 
+    # --top 1: an absent suspect is verified against each candidate, and a verify against
+    # a wrong original is the slow case (measured: ~30 s for these 500-vertex meshes at
+    # load 10, against ~1 s for the right one)
     code, rows = run_json(capsys, ["batch", "scan", str(suspects), "--registry", str(reg),
-                                   "--scheduler", dask_cluster, "--json", "--quiet",
+                                   "--scheduler", dask_cluster, "--top", "1", "--json",
+                                   "--quiet",
                                    "--report", str(tmp_path / "scan")])
     assert code == 0, rows
     got = {r["item"]: r for r in rows}
