@@ -13,8 +13,10 @@ item in a temporary registry, which adds the registry's share: the descriptor ro
 the worker (``describe_s``) and the copy + insert on the client (inside ``write_s``).
 
 Prints a table: wall time, items/minute, speed-up over the first row, and the per-item
-costs summed from the report rows (worker embed / describe seconds per 1,000 vertices,
-client write seconds per item). Exits 0.
+costs summed from the report rows: worker embed / describe seconds per 1,000 vertices,
+wall and CPU (``time.process_time`` in the worker: what the work costs whatever the
+machine's load), the workers' CPU share of the wall time (1.0 = each worker had a core
+to itself), and the client's write seconds per item. Exits 0.
 """
 
 from __future__ import annotations
@@ -59,6 +61,9 @@ def run_once(manifest: Path, workers: int, register: bool, root: Path) -> dict:
             "startup_s": t1 - t0, "wall_s": t2 - t1,
             "embed_s": sum(r.get("embed_s", 0.0) for r in ok),
             "describe_s": sum(r.get("describe_s", 0.0) for r in ok),
+            "embed_cpu_s": sum(r.get("embed_cpu_s", 0.0) for r in ok),
+            "describe_cpu_s": sum(r.get("describe_cpu_s", 0.0) for r in ok),
+            "cpu_s": sum(r.get("cpu_s", 0.0) for r in ok),
             "write_s": sum(r.get("write_s", 0.0) for r in ok)}
 
 
@@ -82,14 +87,17 @@ def main(argv: list[str] | None = None) -> int:
           f"{results[0]['vertices']:,} vertices per run, register={args.register}, "
           f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}")
     print("| workers | items | ok | startup s | wall s | items/min | speed-up | "
-          "embed s / 1k V | describe s / 1k V | client write s / item |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "embed s / 1k V | embed CPU s / 1k V | describe s / 1k V | describe CPU s / 1k V "
+          "| worker CPU / wall | client write s / item |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in results:
         rate = r["items"] / r["wall_s"]
         kv = r["vertices"] / 1000
         print(f"| {r['workers']} | {r['items']} | {r['ok']} | {r['startup_s']:.1f} | "
               f"{r['wall_s']:.1f} | {60 * rate:.1f} | {rate / base:.2f} | "
-              f"{r['embed_s'] / kv:.3f} | {r['describe_s'] / kv:.3f} | "
+              f"{r['embed_s'] / kv:.3f} | {r['embed_cpu_s'] / kv:.3f} | "
+              f"{r['describe_s'] / kv:.3f} | {r['describe_cpu_s'] / kv:.3f} | "
+              f"{r['cpu_s'] / (r['workers'] * r['wall_s']):.2f} | "
               f"{r['write_s'] / max(r['ok'], 1):.3f} |")
     sys.stdout.flush()
     return 0

@@ -75,6 +75,7 @@ REPORT_COLUMNS = (
     "item", "status", "present", "correlation", "false_positive_probability", "message",
     "original", "error", "vertices", "bits", "scheme", "output", "key", "registered",
     "worker", "read_s", "parse_s", "embed_s", "describe_s", "compute_s", "write_s", "total_s",
+    "cpu_s",
 )
 
 OK, FAILED, SKIPPED = "ok", "failed", "skipped"
@@ -202,6 +203,10 @@ def discover(sources: Sequence[str | os.PathLike], *,
             found.append(Source(p, p.name))
         else:
             raise MeshmarkError(f"source {p} does not exist")
+    unique: dict[tuple[str, str], Source] = {}
+    for src in found:  # a file reached twice under one name (folder + manifest) is one item
+        unique.setdefault((str(src.path.resolve()), src.name), src)
+    found = list(unique.values())
     if not found:
         raise MeshmarkError("no mesh files found in the given sources (searched for "
                             f"{', '.join('.' + e for e in MESH_EXTENSIONS)})")
@@ -319,6 +324,7 @@ def embed_item(work: dict[str, Any]) -> dict[str, Any]:
     import meshmark
 
     t0 = time.perf_counter()
+    c0 = time.process_time()  # CPU seconds: the load-independent cost (wall time is not)
     name = work["item"]
     timings: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="meshmark-batch-") as tmp, _worker_env():
@@ -326,16 +332,19 @@ def embed_item(work: dict[str, Any]) -> dict[str, Any]:
             mesh = _parse(tmp, name, work["data"])
             timings["parse_s"] = time.perf_counter() - t0
             t1 = time.perf_counter()
+            c1 = time.process_time()
             V_w, key = meshmark.embed(mesh.V, mesh.F, seed=int(work["seed"]),
                                       **work["options"])
             timings["embed_s"] = time.perf_counter() - t1
+            timings["embed_cpu_s"] = time.process_time() - c1
             descriptor = None
             if work.get("describe"):  # the registry's share, on the worker too
                 from meshmark.descriptors import augmented_descriptors
 
-                t2 = time.perf_counter()
+                t2, c2 = time.perf_counter(), time.process_time()
                 descriptor = augmented_descriptors(mesh.V, mesh.F)
                 timings["describe_s"] = time.perf_counter() - t2
+                timings["describe_cpu_s"] = time.process_time() - c2
             timings["compute_s"] = time.perf_counter() - t1
             from meshlab_filters.io import save_mesh_like
 
@@ -347,6 +356,7 @@ def embed_item(work: dict[str, Any]) -> dict[str, Any]:
             timings["total_s"] = time.perf_counter() - t0
             return _failed(name, exc, tmp, name, timings)
     timings["total_s"] = time.perf_counter() - t0
+    timings["cpu_s"] = time.process_time() - c0
     return {"item": name, "status": OK, "mesh": data, "key": key.to_json(),
             "descriptor": descriptor, "vertices": int(len(mesh.V)), "faces": int(len(mesh.F)),
             "bits": int(key.bits), "scheme": key.scheme, "message": key.message,
@@ -678,8 +688,9 @@ def dask_client(jobs: int | None, scheduler: str | None) -> Iterator[Any]:
                                     f"{' '.join(str(exc).split())}") from None
         else:
             n = jobs or os.cpu_count() or 1
-            with dask.config.set({"distributed.nanny.pre-spawn-environ": one_thread,
-                                  "distributed.worker.daemon": False}):
+            # worker processes exit by themselves when this process dies (distributed
+            # watches the parent through a pipe), also after a kill -9
+            with dask.config.set({"distributed.nanny.pre-spawn-environ": one_thread}):
                 # no dashboard; the scheduler's HTTP routes (health, metrics) on a free
                 # port instead of 8787, which another cluster on the machine may hold
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,

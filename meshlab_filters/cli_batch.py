@@ -193,6 +193,9 @@ def _run(args: argparse.Namespace) -> int:
         return code
 
     prefix = batch.report_prefix(args.report, None)
+    if prefix is not None and not prefix.parent.is_dir():  # before a cluster starts
+        raise MeshmarkError(f"cannot write report {prefix}.csv: folder {prefix.parent} "
+                            "does not exist")
     job = batch.ReadBatch(prefix, threshold=args.threshold, json_lines=args.json,
                           quiet=args.quiet)
     if args.batch_command == "scan":
