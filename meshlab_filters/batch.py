@@ -1042,6 +1042,8 @@ class ReadBatch:
         return report, Progress(total, label, self.quiet)
 
     def _row(self, row: dict[str, Any], report: Report | None, progress: Progress) -> None:
+        for k in ("present", "original", "error"):  # SPEC §5: in every row, failed ones too
+            row.setdefault(k, None)
         self.counts[row["status"]] += 1
         if report is not None:
             report.write(row)

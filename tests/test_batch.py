@@ -160,6 +160,7 @@ def test_batch_verify_manifest_local(tmp_path, capsys):
         "out/a.obj": True, "out/b.obj": True, "src/a.obj": False}
     failed = [r for r in rows if r["status"] == "failed"]
     assert len(failed) == 1 and "missing.obj" in failed[0]["error"]
+    assert failed[0]["present"] is None and "item" in failed[0]  # SPEC §5 fields
     assert len((tmp_path / "rep" / "report.csv").read_text().splitlines()) == 5
 
 
