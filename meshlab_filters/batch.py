@@ -62,6 +62,7 @@ MANIFEST_EXTENSIONS = ("csv", "json")
 """A SOURCE with one of these extensions is a manifest, not a mesh."""
 
 JOURNAL_NAME = ".meshmark-batch.jsonl"
+LOCK_NAME = ".meshmark-batch.lock"
 KEY_SUFFIX = ".key.json"
 REPORT_STEM = "report"
 
@@ -788,6 +789,28 @@ class Progress:
 # =========================================================================== batch embed
 
 
+@contextmanager
+def _exclusive(path: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``path`` (created if needed): two batches writing into one
+    folder would interleave their journals and reports. Released when the process ends,
+    also after a kill. No-op where ``fcntl`` does not exist (Windows)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover
+        yield
+        return
+    with open(path, "a+b") as fh:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise MeshmarkError(f"another batch is writing into {path.parent}; wait for it "
+                                "to finish") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
 @dataclass(frozen=True)
 class EmbedOptions:
     """``meshmark.embed`` keyword arguments of a batch; ``seed=None``: a random secret per
@@ -913,8 +936,14 @@ class EmbedBatch:
             ) -> int:
         """Run the batch on ``client`` (``plan``: the result of :meth:`plan`, if already
         made); returns the exit code (0 all processed, 2 any failed)."""
-        todo, skipped = plan if plan is not None else self.plan()
         self.out.mkdir(parents=True, exist_ok=True)
+        with _exclusive(self.out / LOCK_NAME):
+            return self._run(client, plan)
+
+    def _run(self, client: Any,
+             plan: tuple[list[tuple[Source, str | None]], list[dict[str, Any]]] | None
+             ) -> int:
+        todo, skipped = plan if plan is not None else self.plan()
         journal = Journal(self.out / JOURNAL_NAME)
         report = Report(self.out / REPORT_STEM)
         reg_cm = nullcontext(None)

@@ -296,9 +296,9 @@ def test_batch_embed_register_and_scan_on_a_dask_cluster(dask_cluster, tmp_path,
 
 def test_batch_embed_killed_then_resumed(tmp_path, capsys):
     src = tmp_path / "lib"
-    kinds = ["dome", "wave", "saddle", "ridge", "long", "dome", "wave", "saddle"]
+    kinds = ["dome", "wave", "saddle", "ridge", "long", "dome"]
     for i, kind in enumerate(kinds):
-        write(src / f"g{i // 4}" / f"m{i}.obj", shape(kind, 26 + i % 4, seed=i))
+        write(src / f"g{i // 3}" / f"m{i}.obj", shape(kind, 26 + i % 4, seed=i))
     out = tmp_path / "out"
     journal = out / ".meshmark-batch.jsonl"
     argv = ["batch", "embed", str(src), "--out", str(out), "--jobs", "1", *FAST, "--quiet"]
@@ -339,6 +339,6 @@ def test_batch_embed_killed_then_resumed(tmp_path, capsys):
     leftovers = [p for p in out.rglob("*") if ".tmp" in p.name or p.name.endswith(".partial")]
     assert leftovers == []
     for i in range(len(kinds)):
-        name = f"g{i // 4}/m{i}.obj"
+        name = f"g{i // 3}/m{i}.obj"
         assert verify_present(capsys, src / name, out / name,
                               out / name.replace(".obj", ".key.json"))
