@@ -20,8 +20,8 @@ import numpy as np
 import pymeshlab
 from scipy.spatial.transform import Rotation
 
-from meshmark.registration import register_to
-from meshmark.remesh import remesh_onto
+from meshmark.alignment.registration import register_to
+from meshmark.alignment.remesh import remesh_onto
 
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
 DEFAULT = ("cow.obj", "stanford-bunny.obj", "igea.ply")
@@ -60,9 +60,9 @@ def bench(name: str, seed: int = 0) -> None:
 
     Vs, Fs = simplify(V, F, 0.3)
     Vs = s * Vs @ R.T + t
-    reg, t_reg = timed(register_to, Vs, Fs, V, F)
+    reg, t_reg = timed(lambda: register_to(V, F, V_suspect=Vs, F_suspect=Fs))
     err = np.abs(reg.transform(s * V @ R.T + t) - V)[ref].max() / diag
-    (V_hat, missing), t_rem = timed(remesh_onto, V, F, reg.V, Fs)
+    (V_hat, missing), t_rem = timed(lambda: remesh_onto(V, F, V_suspect=reg.V, F_suspect=Fs))
     moved = np.linalg.norm(V_hat - V, axis=1)[ref & ~missing]
     print(f"{name:20s} m={len(V):7d}  sim+simp30: register {t_reg:5.2f} s (err {err:.1e}, "
           f"rms {reg.rms / diag:.1e}, scale {s:.3g})  remesh {t_rem:5.2f} s "
@@ -70,7 +70,7 @@ def bench(name: str, seed: int = 0) -> None:
 
     A = Rotation.from_euler("y", 20, degrees=True).as_matrix() @ np.diag([1.0, 1.0, 2.0])
     Fp = F[rng.permutation(len(F))]
-    reg, t_aff = timed(register_to, V @ A.T, Fp, V, F)
+    reg, t_aff = timed(lambda: register_to(V, F, V_suspect=V @ A.T, F_suspect=Fp))
     err = np.abs(reg.V - V)[ref].max() / diag
     print(f"{'':20s} {'':9s}  anisotropic: register {t_aff:5.2f} s (err {err:.1e}, "
           f"affine {'yes' if reg.affine is not None else 'NO'})")

@@ -6,8 +6,8 @@
 2. Attacks each with every SPEC §4 family at its middle level
    (``ATTACK_LEVELS[name][len // 2]``) for each seed, identifies the attacked copy and
    counts top-1 hits per family: by the descriptor alone, and after the registration
-   re-ranking of the nearest candidates (``cli_registry.rerank``, what ``identify`` and
-   ``verify --registry`` do).
+   re-ranking of the nearest candidates (``meshmark.registry.identify.rerank``, what
+   ``identify`` and ``verify --registry`` do).
 3. Times the descriptor of stanford-bunny, and ``identify`` among 1,000 entries
    (the 20 real ones plus synthetic perturbations of their descriptors).
 Prints a table; exits 0.
@@ -24,17 +24,17 @@ from pathlib import Path
 import numpy as np
 
 from meshlab_filters.attacks import ATTACK_LEVELS, run_attack
-from meshlab_filters.cli_registry import RERANK_CANDIDATES, registry_distance, rerank
 from meshlab_filters.io import load_mesh
-from meshmark.descriptors import (
+from meshmark.errors import MeshmarkError
+from meshmark.registry import Registry
+from meshmark.registry.descriptors import (
     BLOCKS,
     DESCRIPTOR_VERSION,
     N_BINS,
     augmented_descriptors,
     shape_descriptor,
 )
-from meshmark.errors import MeshmarkError
-from meshmark.registry import Registry
+from meshmark.registry.identify import RERANK_CANDIDATES, registry_distance, rerank
 
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
 FAMILIES = ("noise", "smoothing", "quantization", "simplification", "subdivision",

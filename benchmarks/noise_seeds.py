@@ -20,8 +20,8 @@ import numpy as np
 
 import meshmark
 from meshlab_filters.attacks import run_attack
-from meshlab_filters.bench import scheme_options
-from meshlab_filters.bench_models import PAPER_LEVEL_FIXES, PAPER_TABLE3, capped_model, load_model
+from meshlab_filters.bench.engine import scheme_options
+from meshlab_filters.bench.models import PAPER_LEVEL_FIXES, PAPER_TABLE3, capped_model, load_model
 from meshlab_filters.budget import embed_within_budget
 
 

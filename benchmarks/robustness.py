@@ -24,7 +24,7 @@ from typing import Any
 
 import meshmark
 from meshlab_filters.attacks import ATTACK_LEVELS
-from meshlab_filters.bench import (
+from meshlab_filters.bench.engine import (
     Calibration,
     Cell,
     ResultCache,
@@ -32,9 +32,9 @@ from meshlab_filters.bench import (
     import_core,
     run_specs,
 )
-from meshlab_filters.bench_models import load_model, shared_stems
-from meshlab_filters.bench_plan import json_level, level_text
-from meshlab_filters.bench_report import markdown_table, result_versions, write_csv
+from meshlab_filters.bench.models import load_model, shared_stems
+from meshlab_filters.bench.plan import json_level, level_text
+from meshlab_filters.bench.report import markdown_table, result_versions, write_csv
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ["cow", "elephant", "decimated-max", "rocker-arm", "hand_closed", "venus-original",

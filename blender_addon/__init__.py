@@ -2,7 +2,8 @@
 
 A Blender extension (``blender_manifest.toml``, no ``bl_info``). The Blender modules
 are imported inside ``register()``, so the bpy-free helpers of this package
-(``meshio``, ``core_loader``, ``build``) import without Blender too. The watermarking
+(``core_loader``, ``build``) import without Blender too; mesh files are read and
+written by the core's own ``meshmark.formats``. The watermarking
 itself is done by the ``meshmark`` core (bundled copy, else the installed package).
 """
 

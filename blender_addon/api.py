@@ -20,8 +20,8 @@ from typing import Any
 import bpy
 import numpy as np
 
-from . import meshdata, meshio
-from .core_loader import load_core
+from . import meshdata
+from .core_loader import core_defaults, core_module, load_core
 
 ORIGINALS_COLLECTION = "meshmark originals"
 #: Custom properties left on a watermarked object, read back by verification.
@@ -30,6 +30,7 @@ PROP_ORIGINAL_FILE = "meshmark_original_file"
 PROP_ORIGINAL_OBJECT = "meshmark_original_object"
 
 Progress = Callable[[int, int], None]
+DEFAULTS = core_defaults()
 
 
 @dataclass
@@ -91,9 +92,10 @@ def _keep_original_object(obj: bpy.types.Object, scene: bpy.types.Scene) -> bpy.
     return copy
 
 
-def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int = 0, bits: int = 32,
-                 message: str | None = None, strength: float | None = None,
-                 patch_size: int = 500, band: float = 0.1, scheme: str = "meshmark",
+def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int = 0,
+                 bits: int = DEFAULTS.DEFAULT_BITS, message: str | None = None,
+                 strength: float | None = None, patch_size: int = DEFAULTS.DEFAULT_PATCH_SIZE,
+                 band: float = DEFAULTS.DEFAULT_BAND, scheme: str = DEFAULTS.DEFAULT_SCHEME,
                  tangential: bool = True,
                  keep_original_object: bool = False, overwrite: bool = False,
                  scene: bpy.types.Scene | None = None,
@@ -104,63 +106,61 @@ def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int = 0, bits: i
     exact float64 text) to ``original_path_for_key(key_path)``; with
     ``keep_original_object`` a hidden copy also goes into the "meshmark originals"
     collection. An existing key or original file is an error unless ``overwrite``
-    (a lost key cannot be recovered). Nothing is changed when anything fails: the
-    object is checked, the core runs and both files are written before the vertex
-    positions are.
+    (a lost key cannot be recovered). Nothing is changed when anything fails: the core's
+    embed use case writes both files all or nothing, and the vertex positions are set
+    only after that.
     ``strength=None`` uses the core's default. ``tangential`` False keeps the meshmark
     scheme's displacement purely along the normals (``tangent=0`` in the core).
-    Raises ``meshdata.ObjectNotUsable``, ``meshmark.errors.MeshmarkError`` or
+    Raises ``meshmark.errors.MeshmarkError`` (``InputError`` for an unusable object) or
     ``OSError`` with a user-facing message.
     """
-    core = load_core()
+    usecases, formats = core_module("usecases"), core_module("formats")
     mesh = meshdata.check_mesh_object(obj)
     key_file = resolve_path(key_path)
     if not key_file:
-        raise meshdata.ObjectNotUsable(
+        raise meshdata.not_usable(
             "Set a key file path (or save the .blend file to use the default next to it)"
         )
     original_file = original_path_for_key(key_file)
-    if not overwrite:
+    if not overwrite:  # the use case refuses too; this says what to do in Blender's terms
         for path in (Path(key_file), original_file):
             if path.exists():
-                raise meshdata.ObjectNotUsable(
+                raise meshdata.not_usable(
                     f"{path} already exists: choose another key file or enable Overwrite"
                 )
     V, F = meshdata.mesh_to_arrays(mesh)
     kwargs: dict[str, Any] = dict(seed=int(seed), patch_size=int(patch_size),
-                                  band=float(band), scheme=scheme, progress=progress)
+                                  band=float(band), scheme=scheme)
     if message:
         kwargs["message"] = message
     else:
         kwargs["bits"] = int(bits)
-    if strength is not None and strength > 0:
-        kwargs["strength"] = float(strength)
     if not tangential and scheme == "meshmark":
         kwargs["tangent"] = 0.0
-    V_w, key = core.embed(V, F, **kwargs)
-    V_w = np.asarray(V_w, dtype=np.float64)
 
-    if overwrite:
-        key.save(key_file, force=True)
-    else:
-        key.save(key_file)
-    original_file = meshio.write_obj(
-        original_file, V, F,
-        comment=f"meshmark original of Blender object '{obj.name}' (key: {Path(key_file).name})",
-    )
-    kept = None
-    if keep_original_object:
-        kept = _keep_original_object(obj, scene or bpy.context.scene)
-    meshdata.set_positions(mesh, V_w)
-    obj[PROP_KEY] = key_file
-    obj[PROP_ORIGINAL_FILE] = str(original_file)
-    if kept is not None:
-        obj[PROP_ORIGINAL_OBJECT] = kept.name
+    def apply_to_object(outcome: Any) -> bpy.types.Object | None:
+        kept = None
+        if keep_original_object:
+            kept = _keep_original_object(obj, scene or bpy.context.scene)
+        meshdata.set_positions(mesh, np.asarray(outcome.V_w, dtype=np.float64))
+        obj[PROP_KEY] = key_file
+        obj[PROP_ORIGINAL_FILE] = str(original_file)
+        if kept is not None:
+            obj[PROP_ORIGINAL_OBJECT] = kept.name
+        return kept
+
+    outcome = usecases.embed_and_save(
+        V, F, key_path=key_file,
+        outputs=[usecases.Output(original_file,
+                                 lambda _V_w: formats.mesh_writer(V, F, original_file))],
+        strength=strength if strength is not None and strength > 0 else None,
+        force=overwrite, after=apply_to_object, progress=progress, **kwargs)
+    V_w, kept = outcome.V_w, outcome.after
     return EmbedResult(
         object_name=obj.name, key_path=key_file, original_path=str(original_file),
         original_object=kept.name if kept is not None else None,
-        n_vertices=len(V), n_triangles=len(F), bits=int(getattr(key, "bits", 0) or 0),
-        max_displacement=float(np.abs(V_w - V).max()) if len(V) else 0.0, key=key,
+        n_vertices=len(V), n_triangles=len(F), bits=int(getattr(outcome.key, "bits", 0) or 0),
+        max_displacement=float(np.abs(V_w - V).max()) if len(V) else 0.0, key=outcome.key,
     )
 
 
@@ -178,18 +178,18 @@ def find_original(suspect: bpy.types.Object | None, key_file: str, *,
         return V, F, f"object '{original_object.name}'"
     if original_path:
         path = resolve_path(original_path)
-        V, F = meshio.read_mesh_file(path)
-        return V, F, f"file {Path(path).name}"
+        mesh = core_module("formats").load_mesh(path)
+        return mesh.V, mesh.F, f"file {Path(path).name}"
     beside_key = original_path_for_key(key_file)
     if beside_key.is_file():
-        V, F = meshio.read_mesh_file(beside_key)
-        return V, F, f"file {beside_key.name}"
+        mesh = core_module("formats").load_mesh(beside_key)
+        return mesh.V, mesh.F, f"file {beside_key.name}"
     name = suspect.get(PROP_ORIGINAL_OBJECT) if suspect is not None else None
     if name and bpy.data.objects.get(name) is not None:
         ob = bpy.data.objects[name]
         V, F = meshdata.object_to_arrays(ob, "original object")
         return V, F, f"object '{ob.name}'"
-    raise meshdata.ObjectNotUsable(
+    raise meshdata.not_usable(
         f"No original: choose the original object or file ({beside_key.name} "
         "is not next to the key)"
     )
@@ -197,7 +197,7 @@ def find_original(suspect: bpy.types.Object | None, key_file: str, *,
 
 def verify_object(suspect: bpy.types.Object, *, key_path: str = "",
                   original_object: bpy.types.Object | None = None,
-                  original_path: str = "", threshold: float = 0.8,
+                  original_path: str = "", threshold: float = DEFAULTS.DEFAULT_THRESHOLD,
                   progress: Progress | None = None) -> Any:
     """Check whether ``suspect`` carries the watermark of ``key_path``.
 
@@ -209,9 +209,9 @@ def verify_object(suspect: bpy.types.Object, *, key_path: str = "",
     meshdata.check_mesh_object(suspect, "suspect object")
     key_file = resolve_path(key_path) if key_path else str(suspect.get(PROP_KEY, ""))
     if not key_file:
-        raise meshdata.ObjectNotUsable("Set the key file path")
+        raise meshdata.not_usable("Set the key file path")
     if not Path(key_file).is_file():
-        raise meshdata.ObjectNotUsable(f"Key file not found: {key_file}")
+        raise meshdata.not_usable(f"Key file not found: {key_file}")
     V_o, F_o, _ = find_original(suspect, key_file, original_object=original_object,
                                 original_path=original_path)
     V_s, F_s = meshdata.object_to_arrays(suspect, "suspect object")

@@ -57,7 +57,7 @@ PYTHONS = ("3.11", "3.13")
 
 #: Add-on modules that go into the extension (build.py itself and the cache do not).
 ADDON_FILES = (
-    "__init__.py", "api.py", "core_loader.py", "meshdata.py", "meshio.py", "operators.py",
+    "__init__.py", "api.py", "core_loader.py", "meshdata.py", "operators.py",
     "panels.py", "preferences.py", "props.py",
 )
 
@@ -167,13 +167,20 @@ def relativize_core_source(text: str, depth: int, filename: str = "<core>") -> s
     return _ABS_FROM.sub(repl, text)
 
 
+#: Sub-packages of the core that the extension leaves out: the evaluation suite and the
+#: owner registry are not part of the watermark library (the add-on never calls them).
+LEFT_OUT = ("evaluation", "registry")
+
+
 def copy_core(dest: Path) -> int:
-    """Copy ``core/`` to ``dest`` (a package), imports relativized; return the file count."""
+    """Copy ``core/`` to ``dest`` (a package), imports relativized, without the
+    sub-packages of :data:`LEFT_OUT`; return the file count."""
     if not (CORE_DIR / "__init__.py").is_file():
         raise BuildError(f"no core package at {CORE_DIR}")
     count = 0
     for src in sorted(CORE_DIR.rglob("*.py")):
-        if "__pycache__" in src.parts:
+        rel_parts = src.relative_to(CORE_DIR).parts
+        if "__pycache__" in src.parts or rel_parts[0] in LEFT_OUT:
             continue
         rel = src.relative_to(CORE_DIR)
         out = dest / rel

@@ -10,9 +10,12 @@ package installed in the environment (the project's editable install) is used.
 from __future__ import annotations
 
 import importlib
+import importlib.util
+from pathlib import Path
 from types import ModuleType
 
 _CORE: ModuleType | None = None
+_DEFAULTS: ModuleType | None = None
 #: "bundled" or "environment" once the core has been loaded.
 CORE_SOURCE: str = ""
 
@@ -55,10 +58,46 @@ def load_core() -> ModuleType:
     )
 
 
+def core_defaults() -> ModuleType:
+    """The core's ``defaults`` module, read without importing the core.
+
+    ``defaults.py`` is plain constants (no imports), so the panels' properties and the
+    API's keyword defaults come from the one source even before numpy and scipy load —
+    at add-on registration — and even when the core cannot be imported at all.
+    """
+    global _DEFAULTS
+    if _DEFAULTS is not None:
+        return _DEFAULTS
+    package = __package__ or ""
+    # the bundled copy first (vendor/meshmark/defaults.py), then the installed package
+    places = [(f"{package}.vendor", ("meshmark", "defaults.py")), ("meshmark", ("defaults.py",))]
+    path = None
+    for name, rel in places:
+        try:
+            spec = importlib.util.find_spec(name)  # imports only the parent packages
+        except (ImportError, ValueError):
+            spec = None
+        if spec is None or not spec.submodule_search_locations:
+            continue
+        candidate = Path(next(iter(spec.submodule_search_locations)), *rel)
+        if candidate.is_file():
+            path = candidate
+            break
+    if path is None:
+        raise CoreUnavailableError("the meshmark core's defaults.py cannot be found")
+    spec = importlib.util.spec_from_file_location("meshmark_defaults", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    _DEFAULTS = module
+    return module
+
+
+def core_module(name: str) -> ModuleType:
+    """A sub-module of the core (``"formats"``, ``"usecases"``, ...), from the same copy
+    that :func:`load_core` found."""
+    return importlib.import_module(f"{load_core().__name__}.{name}")
+
+
 def core_error_types() -> tuple[type[BaseException], ...]:
     """The exception classes that carry a user-facing message (``MeshmarkError``)."""
-    core = load_core()
-    errors_mod = getattr(core, "errors", None)
-    if errors_mod is None:
-        errors_mod = importlib.import_module(core.__name__ + ".errors")
-    return (errors_mod.MeshmarkError,)
+    return (core_module("errors").MeshmarkError,)

@@ -13,9 +13,14 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
+from .core_loader import core_module
 
-class ObjectNotUsable(ValueError):
-    """The object cannot be watermarked or verified as it is (message says why and what to do)."""
+
+def not_usable(message: str) -> Exception:
+    """The error for an object that cannot be watermarked or verified as it is (the
+    message says why and what to do): the core's ``InputError``, a ``MeshmarkError``,
+    which the operators report as one line."""
+    return core_module("errors").InputError(message)
 
 
 def check_mesh_object(obj: bpy.types.Object | None, role: str = "object") -> bpy.types.Mesh:
@@ -26,19 +31,19 @@ def check_mesh_object(obj: bpy.types.Object | None, role: str = "object") -> bpy
     mesh data), and an empty mesh.
     """
     if obj is None:
-        raise ObjectNotUsable(f"No {role}: select a mesh object")
+        raise not_usable(f"No {role}: select a mesh object")
     if obj.type != "MESH":
-        raise ObjectNotUsable(f"'{obj.name}' is a {obj.type.lower()} object, not a mesh")
+        raise not_usable(f"'{obj.name}' is a {obj.type.lower()} object, not a mesh")
     if obj.mode == "EDIT" or (obj.data is not None and obj.data.is_editmode):
-        raise ObjectNotUsable(f"'{obj.name}' is in Edit Mode: switch to Object Mode first")
+        raise not_usable(f"'{obj.name}' is in Edit Mode: switch to Object Mode first")
     if len(obj.modifiers):
         names = ", ".join(m.name for m in obj.modifiers)
-        raise ObjectNotUsable(
+        raise not_usable(
             f"'{obj.name}' has unapplied modifiers ({names}): apply or remove them first"
         )
     mesh = obj.data
     if len(mesh.vertices) == 0 or len(mesh.polygons) == 0:
-        raise ObjectNotUsable(f"'{obj.name}' has no faces")
+        raise not_usable(f"'{obj.name}' has no faces")
     return mesh
 
 

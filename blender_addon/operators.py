@@ -15,7 +15,7 @@ import bpy
 from bpy.props import StringProperty
 from bpy.types import Operator
 
-from . import api, meshdata, meshio
+from . import api, meshdata
 from .core_loader import CoreUnavailableError, core_error_types
 from .props import embed_properties, verify_properties
 
@@ -33,15 +33,13 @@ def _object(context: bpy.types.Context, name: str, fallback: bpy.types.Object | 
         return fallback
     obj = bpy.data.objects.get(name)
     if obj is None:
-        raise meshdata.ObjectNotUsable(f"No object named '{name}'")
+        raise meshdata.not_usable(f"No object named '{name}'")
     return obj
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
     """Exceptions whose message is meant for the user (reported without a traceback)."""
-    base: tuple[type[BaseException], ...] = (
-        meshdata.ObjectNotUsable, meshio.MeshFileError, CoreUnavailableError, OSError,
-    )
+    base: tuple[type[BaseException], ...] = (CoreUnavailableError, OSError)
     try:
         return base + core_error_types()
     except ImportError:
@@ -182,13 +180,13 @@ class MESHMARK_OT_verify(Operator):
                 if source == "OBJECT":
                     original_object = settings.original_object
                     if original_object is None:
-                        raise meshdata.ObjectNotUsable("Choose the original object")
+                        raise meshdata.not_usable("Choose the original object")
                 elif source == "FILE":
                     original_path = _setting(self, context, "original_path")
                     if not original_path:
-                        raise meshdata.ObjectNotUsable("Choose the original file")
+                        raise meshdata.not_usable("Choose the original file")
             if original_object is not None and original_object == suspect:
-                raise meshdata.ObjectNotUsable("The original and the suspect are the same object")
+                raise meshdata.not_usable("The original and the suspect are the same object")
             with _Progress(context.window_manager) as progress:
                 res = api.verify_object(
                     suspect,

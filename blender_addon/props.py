@@ -12,12 +12,10 @@ from bpy.props import (
 )
 from bpy.types import PropertyGroup
 
-SCHEMES = [
-    ("meshmark", "meshmark", "Spread-spectrum scheme with attack compensation (recommended)"),
-    ("paper", "paper", "The 2009 paper's scheme: bits repeated over the low band"),
-    ("ohbuchi", "Ohbuchi 2002", "Baseline: uncompressed spectrum, lowest five coefficients kept"),
-    ("cayre", "Cayre 2003", "Baseline: like Ohbuchi, band starting at the lowest coefficient"),
-]
+from .core_loader import core_defaults
+
+DEFAULTS = core_defaults()
+SCHEMES = [(name, name, DEFAULTS.SCHEME_DESCRIPTIONS[name]) for name in DEFAULTS.SCHEME_NAMES]
 
 ORIGINAL_SOURCES = [
     ("KEY", "Next to key", "The original file saved next to the key when embedding"),
@@ -39,7 +37,7 @@ def embed_properties() -> dict:
                         "(for example an owner id)",
         ),
         "bits": IntProperty(
-            name="Bits", default=32, min=8, max=1024,
+            name="Bits", default=DEFAULTS.DEFAULT_BITS, min=8, max=1024,
             description="Number of watermark bits when no message is embedded "
                         "(more bits need a larger mesh)",
         ),
@@ -53,12 +51,12 @@ def embed_properties() -> dict:
                         "more attacks but moves vertices more",
         ),
         "patch_size": IntProperty(
-            name="Patch Size", default=500, min=8, soft_max=5000,
+            name="Patch Size", default=DEFAULTS.DEFAULT_PATCH_SIZE, min=8, soft_max=5000,
             description="Vertices per sub-mesh: the mesh is split into patches of about "
                         "this size, each with its own spectrum",
         ),
         "band": FloatProperty(
-            name="Band", default=0.1, min=0.001, max=1.0, subtype="FACTOR",
+            name="Band", default=DEFAULTS.DEFAULT_BAND, min=0.001, max=1.0, subtype="FACTOR",
             description="Fraction of each patch's spectrum (lowest frequencies) that "
                         "carries the watermark",
         ),
@@ -70,7 +68,7 @@ def embed_properties() -> dict:
                         "not slide",
         ),
         "scheme": EnumProperty(
-            name="Scheme", items=SCHEMES, default="meshmark",
+            name="Scheme", items=SCHEMES, default=DEFAULTS.DEFAULT_SCHEME,
             description="Watermarking scheme",
         ),
         "key_path": StringProperty(
@@ -104,7 +102,7 @@ def verify_properties() -> dict:
             description="Unwatermarked original mesh file (OBJ, OFF or PLY)",
         ),
         "threshold": FloatProperty(
-            name="Threshold", default=0.8, min=-1.0, max=1.0,
+            name="Threshold", default=DEFAULTS.DEFAULT_THRESHOLD, min=-1.0, max=1.0,
             description="Correlation at or above which the watermark counts as present",
         ),
     }

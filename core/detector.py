@@ -14,10 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import binom
 
+from .defaults import DEFAULT_THRESHOLD, RESPONSE_COUNT
 from .keyed import keyed_signs
-
-DEFAULT_THRESHOLD = 0.8
-RESPONSE_COUNT = 499
 
 
 def correlation(a: np.ndarray, b: np.ndarray) -> float:

@@ -11,7 +11,7 @@ class MeshmarkError(Exception):
     """Base class of every error meshmark reports to a user."""
 
 
-class MeshError(MeshmarkError):
+class MeshError(MeshmarkError, ValueError):
     """The mesh cannot be used: NaN coordinates, bad face indices, degenerate, ..."""
 
 
@@ -25,3 +25,16 @@ class KeyFormatError(MeshmarkError):
 
 class KeyMismatchError(MeshmarkError):
     """The key does not belong to the given original mesh (fingerprint or band checksum)."""
+
+
+class ParameterError(MeshmarkError, ValueError):
+    """An option value outside its valid range (the message names the range)."""
+
+
+class FileError(MeshmarkError):
+    """A file cannot be written: missing folder, existing target without force, ..."""
+
+
+class InputError(MeshmarkError, ValueError):
+    """The caller's input cannot be used (a front end's object or layer, a missing
+    option): the front ends raise it for what is theirs to check."""

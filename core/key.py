@@ -20,12 +20,12 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import atomic_write
+from .defaults import SCHEME_NAMES
 from .errors import KeyFormatError
+from .files import atomic_write
 
 KEY_FORMAT = "meshmark-key"
 KEY_VERSION = 1
-SCHEMES = ("meshmark", "paper", "ohbuchi", "cayre")
 
 
 @dataclass
@@ -128,8 +128,9 @@ class Key:
             raise KeyFormatError("the key's digest does not match its contents "
                                  "(the key is corrupt or was edited by hand)")
         scheme = _field(doc, "scheme", str)
-        if scheme not in SCHEMES:
-            raise KeyFormatError(f"key field 'scheme' must be one of {SCHEMES}, got {scheme!r}")
+        if scheme not in SCHEME_NAMES:
+            raise KeyFormatError(f"key field 'scheme' must be one of {SCHEME_NAMES}, "
+                                 f"got {scheme!r}")
         bits = _field(doc, "bits", int)
         wm = _field(doc, "watermark", str)
         if bits < 1 or len(wm) != bits or set(wm) - {"0", "1"}:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from .errors import ParameterError
 from .mesh import adjacency, referenced_mask
 
 
@@ -39,7 +40,7 @@ def partition_vertices(F: np.ndarray, m: int, patch_size: int = 500, seed: int =
     Without pymetis, ``V_for_fallback`` (m, 3) positions feed the geometric fallback.
     """
     if patch_size < 8:
-        raise ValueError("patch_size must be at least 8 vertices")
+        raise ParameterError(f"patch size must be at least 8 vertices, got {patch_size}")
     used = referenced_mask(F, m)
     idx = np.flatnonzero(used)
     labels = np.full(m, -1, dtype=np.int32)

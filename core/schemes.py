@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .defaults import SCHEME_NAMES
+from .errors import ParameterError
 from .keyed import keyed_permutation, keyed_signs
 
 OHBUCHI_SKIPPED = 5  # [6] keeps the lowest five coefficients for realignment
@@ -42,13 +44,15 @@ SCHEMES: dict[str, Scheme] = {
     "meshmark": Scheme("meshmark", 0, False, "normal", spread=True, interleave=True,
                        compensate=True),
 }
+assert set(SCHEMES) == set(SCHEME_NAMES), "defaults.SCHEME_NAMES must list every scheme"
 
 
 def get_scheme(name: str) -> Scheme:
     try:
         return SCHEMES[name]
     except KeyError:
-        raise ValueError(f"unknown scheme {name!r}; choose one of {sorted(SCHEMES)}") from None
+        raise ParameterError(f"unknown scheme {name!r}; choose one of "
+                             f"{', '.join(SCHEME_NAMES)}") from None
 
 
 def band_count(scheme: Scheme, n: int, band: float) -> int | None:

@@ -18,10 +18,18 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
 from .compensation import compensated_field, host_filters, is_untouched
-from .detector import DEFAULT_THRESHOLD, detect
-from .errors import KeyMismatchError, MeshmarkError, PayloadError
+from .defaults import (
+    DEFAULT_BAND,
+    DEFAULT_BITS,
+    DEFAULT_PATCH_SIZE,
+    DEFAULT_SCHEME,
+    DEFAULT_STRENGTH,
+    DEFAULT_TANGENT,
+    DEFAULT_THRESHOLD,
+)
+from .detector import detect
+from .errors import KeyMismatchError, ParameterError, PayloadError
 from .key import Key
 from .keyed import keyed_signs, keyed_uniform
 from .mesh import (
@@ -36,25 +44,12 @@ from .mesh import (
 from .partition import local_laplacian, partition_vertices, submesh_edges, submesh_vertices
 from .schemes import Scheme, SlotLayout, band_count, get_scheme, slot_layout
 from .spectral import BandBasis, band_basis, band_checksum
+from .version import __version__
 
 Progress = Callable[[int, int], None]
 
-DEFAULT_BITS = 32
-DEFAULT_PATCH_SIZE = 500
-DEFAULT_BAND = 0.1
-DEFAULT_SCHEME = "meshmark"
-# Relative strength (fraction of the bounding-box diagonal). Chosen so that the default
-# embedding on the shared models lands near MRMS 0.02 % (see docs/BENCHMARKS.md).
-DEFAULT_STRENGTH = 0.00065
 # Sub-meshes with more missing vertices than this carry no vote (SPEC §3).
 MAX_MISSING_FRACTION = 0.75
-# RMS of the ``meshmark`` scheme's tangential displacement relative to its normal one.
-# MRMS, the benchmark's distortion budget, hardly sees motion along the surface, and the
-# xyz schemes spend it: the paper's (1, 1, 1) offset is on average 2/3 tangential, √2
-# times its normal part, which is why they beat a purely normal mark under strong
-# Gaussian noise at equal MRMS (docs/RESULTS.md). √2 matches them. The tangential part is
-# read only when the suspect keeps the vertex correspondence (remeshing projects it out).
-DEFAULT_TANGENT = 2.0 ** 0.5
 # Tangential-channel rows with |τ|² below this (normal ∥ the keyed axis) are not read.
 MIN_TANGENT_WEIGHT = 1e-3
 
@@ -119,6 +114,125 @@ def tangent_gain(tau: np.ndarray, used: np.ndarray, tangent: float) -> float:
     return tangent / ms ** 0.5 if ms > 0 else 0.0
 
 
+def _check_strength(strength: float) -> float:
+    if not (strength > 0.0 and np.isfinite(strength)):
+        raise ParameterError(f"strength must be a positive number, got {strength}")
+    return float(strength)
+
+
+@dataclass
+class PreparedMark:
+    """An embedding computed once, applied at any strength (``apply``).
+
+    The displacement is linear in the strength: V_w = V + α·a_v·f_v·d_v with α =
+    strength × bounding-box diagonal, f (m,) the band field at unit α, a (m,) the
+    adaptive multiplier of each vertex's sub-mesh (1 without adaptive strength) and
+    d (m, 3) the direction (normal plus keyed tangent, or (1, 1, 1)). Vertices outside
+    every sub-mesh (unreferenced) have f = 0 and do not move. A strength search (e.g.
+    ``embed --max-mrms``) prepares once and applies many strengths.
+    """
+
+    V: np.ndarray                  # (m, 3) float64 original positions
+    F: np.ndarray                  # (t, 3) int64 triangles
+    field: np.ndarray              # (m,) float64 band field at unit α
+    factor: np.ndarray             # (m,) float64 adaptive multiplier per vertex
+    direction: np.ndarray          # (m, 3) float64 displacement direction
+    used: np.ndarray               # (m,) bool, vertices in a sub-mesh
+    diagonal: float                # bounding-box diagonal of the referenced vertices
+    key_fields: dict[str, Any]     # every Key field but strength, alpha and created
+
+    def apply(self, strength: float) -> tuple[np.ndarray, Key]:
+        """``(V_w (m, 3) float64, key)`` at ``strength`` (a fraction of the diagonal)."""
+        strength = _check_strength(strength)
+        alpha = strength * self.diagonal
+        V_w = self.V.copy()
+        u = self.used
+        V_w[u] += ((alpha * self.factor[u]) * self.field[u])[:, None] * self.direction[u]
+        key = Key(strength=strength, alpha=alpha, **self.key_fields,
+                  created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"))
+        return V_w, key
+
+
+def prepare_mark(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BITS,
+                 message: str | None = None, patch_size: int = DEFAULT_PATCH_SIZE,
+                 band: float = DEFAULT_BAND, scheme: str = DEFAULT_SCHEME,
+                 adaptive: bool | np.ndarray | None = None, tangent: float | None = None,
+                 progress: Progress | None = None) -> PreparedMark:
+    """Everything of ``embed`` but the strength: partition, bases, slots, directions.
+
+    Arguments as for :func:`embed`; the result's ``apply(strength)`` gives what
+    ``embed(..., strength=strength)`` gives.
+    """
+    V, F = validate_mesh(V, F)
+    sch = get_scheme(scheme)
+    if not (0.0 < band <= 1.0):
+        raise ParameterError(f"band must be a fraction in (0, 1], got {band}")
+    if patch_size < 8:
+        raise ParameterError(f"patch size must be at least 8 vertices, got {patch_size}")
+    if tangent is None:
+        tangent = DEFAULT_TANGENT if sch.direction == "normal" else 0.0
+    if not (np.isfinite(tangent) and tangent >= 0.0):
+        raise ParameterError(f"tangent must be a number >= 0, got {tangent}")
+    if tangent > 0 and sch.direction != "normal":
+        raise ParameterError(f"the {sch.name!r} scheme already moves vertices along x, y and "
+                             "z; tangent applies to the 'meshmark' scheme only")
+    ecc_info: dict[str, Any] | None = None
+    if message is not None:
+        from .payload import encode_message
+
+        watermark, ecc_info = encode_message(message)
+    else:
+        if bits < 2:
+            raise ParameterError(f"bits must be at least 2, got {bits}")
+        watermark = keyed_signs(seed, "watermark", bits)
+    k = len(watermark)
+
+    labels = partition_vertices(F, len(V), patch_size=patch_size, seed=seed, V_for_fallback=V)
+    frame = spectral_frame(V, F, labels, sch, band, progress)
+    sizes = [b.B.shape[1] for b in frame.bases]
+    used = referenced_mask(F, len(V))
+    if sum(sizes) < k:
+        raise PayloadError(
+            f"the mesh is too small for a {k}-bit payload: its bands hold only {sum(sizes)} "
+            f"coefficients ({int(used.sum())} usable vertices); "
+            "use fewer bits, a larger band or a shorter message"
+        )
+    if adaptive is True:
+        adaptive = adaptive_factors(V, F, labels)
+    elif adaptive is False:
+        adaptive = None
+    if adaptive is not None:
+        adaptive = np.asarray(adaptive, dtype=np.float64)
+        if adaptive.shape != (len(frame.bases),) or not np.all(adaptive > 0):
+            raise ParameterError("adaptive strength needs one positive factor per sub-mesh")
+    layout = slot_layout(sch, sizes, k, seed)
+    direction = _direction(sch, frame.normals)
+    gain = 0.0
+    if tangent > 0:
+        tau = tangent_field(frame.normals, seed)
+        gain = tangent_gain(tau, used, tangent)
+        direction = direction + gain * tau
+
+    field_ = np.zeros(len(V))
+    factor = np.ones(len(V))
+    in_patch = np.zeros(len(V), dtype=bool)
+    wm = watermark.astype(np.float64)
+    for p, (verts, basis) in enumerate(zip(frame.vertices, frame.bases, strict=True)):
+        bit, chip = layout.patch(p)
+        x = np.where(bit >= 0, chip * wm[np.maximum(bit, 0)], 0.0)
+        field_[verts] = basis.B @ x
+        factor[verts] = 1.0 if adaptive is None else adaptive[p]
+        in_patch[verts] = True
+    key_fields = dict(
+        scheme=sch.name, seed=int(seed), watermark=watermark.astype(np.int8),
+        patch_size=int(patch_size), band=float(band), labels=labels,
+        fingerprint=fingerprint(V, F), band_checksum=frame.checksums, message=message,
+        ecc=ecc_info, adaptive=adaptive, tangent=gain, software=f"meshmark {__version__}",
+    )
+    return PreparedMark(V, F, field_, factor, direction, in_patch,
+                        bbox_diagonal(V, used), key_fields)
+
+
 def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BITS,
           message: str | None = None, strength: float = DEFAULT_STRENGTH,
           patch_size: int = DEFAULT_PATCH_SIZE, band: float = DEFAULT_BAND,
@@ -140,77 +254,10 @@ def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BI
     relative to the normal one (default ``DEFAULT_TANGENT``; 0 for a purely normal mark).
     progress: called as progress(done, total) over the sub-meshes.
     """
-    V, F = validate_mesh(V, F)
-    sch = get_scheme(scheme)
-    if not (0.0 < band <= 1.0):
-        raise MeshmarkError(f"band must be a fraction in (0, 1], got {band}")
-    if not (strength > 0.0 and np.isfinite(strength)):
-        raise MeshmarkError(f"strength must be a positive number, got {strength}")
-    if patch_size < 8:
-        raise MeshmarkError(f"patch size must be at least 8 vertices, got {patch_size}")
-    if tangent is None:
-        tangent = DEFAULT_TANGENT if sch.direction == "normal" else 0.0
-    if not (np.isfinite(tangent) and tangent >= 0.0):
-        raise MeshmarkError(f"tangent must be a number >= 0, got {tangent}")
-    if tangent > 0 and sch.direction != "normal":
-        raise MeshmarkError(f"the {sch.name!r} scheme already moves vertices along x, y and z; "
-                            "tangent applies to the 'meshmark' scheme only")
-    ecc_info: dict[str, Any] | None = None
-    if message is not None:
-        from .payload import encode_message
-
-        watermark, ecc_info = encode_message(message)
-    else:
-        if bits < 2:
-            raise MeshmarkError(f"bits must be at least 2, got {bits}")
-        watermark = keyed_signs(seed, "watermark", bits)
-    k = len(watermark)
-
-    labels = partition_vertices(F, len(V), patch_size=patch_size, seed=seed, V_for_fallback=V)
-    frame = spectral_frame(V, F, labels, sch, band, progress)
-    sizes = [b.B.shape[1] for b in frame.bases]
-    if sum(sizes) < k:
-        raise PayloadError(
-            f"the mesh is too small for a {k}-bit payload: its bands hold only {sum(sizes)} "
-            f"coefficients ({int(referenced_mask(F, len(V)).sum())} usable vertices); "
-            "use fewer bits, a larger band or a shorter message"
-        )
-    if adaptive is True:
-        adaptive = adaptive_factors(V, F, labels)
-    elif adaptive is False:
-        adaptive = None
-    if adaptive is not None:
-        adaptive = np.asarray(adaptive, dtype=np.float64)
-        if adaptive.shape != (len(frame.bases),) or not np.all(adaptive > 0):
-            raise MeshmarkError("adaptive strength needs one positive factor per sub-mesh")
-    layout = slot_layout(sch, sizes, k, seed)
-    diag = bbox_diagonal(V, referenced_mask(F, len(V)))
-    alpha = float(strength) * diag
-    direction = _direction(sch, frame.normals)
-    gain = 0.0
-    if tangent > 0:
-        tau = tangent_field(frame.normals, seed)
-        gain = tangent_gain(tau, referenced_mask(F, len(V)), tangent)
-        direction = direction + gain * tau
-
-    V_w = V.copy()
-    wm = watermark.astype(np.float64)
-    for p, (verts, basis) in enumerate(zip(frame.vertices, frame.bases, strict=True)):
-        bit, chip = layout.patch(p)
-        x = np.where(bit >= 0, chip * wm[np.maximum(bit, 0)], 0.0)
-        field_ = basis.B @ x
-        a = alpha * (1.0 if adaptive is None else adaptive[p])
-        V_w[verts] += a * field_[:, None] * direction[verts]
-
-    key = Key(
-        scheme=sch.name, seed=int(seed), watermark=watermark.astype(np.int8),
-        strength=float(strength), alpha=alpha, patch_size=int(patch_size), band=float(band),
-        labels=labels, fingerprint=fingerprint(V, F), band_checksum=frame.checksums,
-        message=message, ecc=ecc_info, adaptive=adaptive, tangent=gain,
-        created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        software=f"meshmark {__version__}",
-    )
-    return V_w, key
+    _check_strength(strength)  # before the eigen-solves
+    return prepare_mark(V, F, seed=seed, bits=bits, message=message, patch_size=patch_size,
+                        band=band, scheme=scheme, adaptive=adaptive, tangent=tangent,
+                        progress=progress).apply(strength)
 
 
 # Exponent of the adaptive strength: α_p ∝ (mean diffusion / diffusion_p)^γ.
@@ -225,7 +272,7 @@ def adaptive_factors(V: np.ndarray, F: np.ndarray, labels: np.ndarray) -> np.nda
     a_p ∝ (d̄ / d_p)^γ, clipped to [1/3, 3], then scaled so that Σ n_p a_p² = Σ n_p —
     the same total squared displacement as the uniform strength.
     """
-    from .metrics import submesh_diffusion
+    from .diffusion import submesh_diffusion
 
     d = submesh_diffusion(V, F, labels)
     n = np.bincount(labels[labels >= 0], minlength=len(d)).astype(np.float64)
@@ -356,20 +403,20 @@ def align_suspect(V0: np.ndarray, F0: np.ndarray, Vs: np.ndarray, Fs: np.ndarray
     a copy made of the original's own faces (re-ordered, cropped, also after smoothing:
     ``match_vertices``), else remesh by normal ray casting.
     """
-    from .pose import undo_pose
+    from .alignment.pose import same_faces, undo_pose
 
-    if Vs.shape == V0.shape and Fs.shape == F0.shape and np.array_equal(Fs, F0):
-        V_hat, info = undo_pose(Vs, V0, referenced_mask(F0, len(V0)))
+    if same_faces(F0, F_suspect=Fs, n_original=len(V0), n_suspect=len(Vs)):
+        V_hat, info = undo_pose(V0, referenced_mask(F0, len(V0)), V_suspect=Vs)
         return V_hat, np.zeros(len(V0), dtype=bool), info
-    from .registration import register_to
-    from .remesh import match_vertices, remesh_onto
+    from .alignment.registration import register_to
+    from .alignment.remesh import match_vertices, remesh_onto
 
-    reg = register_to(Vs, Fs, V0, F0)
+    reg = register_to(V0, F0, V_suspect=Vs, F_suspect=Fs)
     info = {"rms": float(reg.rms), "scale": float(reg.scale)}
-    matched = match_vertices(V0, F0, reg.V, Fs)
+    matched = match_vertices(V0, F0, V_suspect=reg.V, F_suspect=Fs)
     if matched is not None:
         return matched[0], matched[1], {"method": "icp+matching", **info}
-    V_hat, missing = remesh_onto(V0, F0, reg.V, Fs)
+    V_hat, missing = remesh_onto(V0, F0, V_suspect=reg.V, F_suspect=Fs)
     return V_hat, missing, {"method": "icp+remesh", **info}
 
 

@@ -1,6 +1,6 @@
 """Attacks that need MeshLab (SPEC §4), plus one entry point over every attack.
 
-Same contract as :mod:`meshmark.attacks`: ``fn(V, F, level, seed) -> (V', F')``, arrays
+Same contract as :mod:`meshmark.evaluation.attacks`: ``fn(V, F, level, seed) -> (V', F')``, arrays
 in, new arrays out (V' float64 (m', 3), F' int64 (t', 3)), inputs never modified.
 
 * :func:`simplification` — quadric edge collapse, ``level`` = % of faces removed.
@@ -23,10 +23,10 @@ from typing import Any
 import numpy as np
 import pymeshlab
 
-from meshmark import attacks as core
-from meshmark.attacks import ATTACKS as CORE_ATTACKS
-from meshmark.attacks import AttackSpec, Mesh
 from meshmark.errors import MeshmarkError
+from meshmark.evaluation import attacks as core
+from meshmark.evaluation.attacks import ATTACKS as CORE_ATTACKS
+from meshmark.evaluation.attacks import AttackSpec, Mesh
 
 __all__ = [
     "ALL_ATTACKS",
@@ -123,7 +123,7 @@ def subdivision(V: np.ndarray, F: np.ndarray, level: str = "loop", seed: int = 0
 
     Kinds: see :data:`SUBDIVISION_KINDS`. The MeshLab filters only split edges longer
     than their ``threshold``; it is set to an absolute 0 so that every edge is split
-    (faces ×4). ``sqrt3`` is :func:`meshmark.attacks.sqrt3_subdivision` (faces ×3).
+    (faces ×4). ``sqrt3`` is :func:`meshmark.evaluation.attacks.sqrt3_subdivision` (faces ×3).
     Deterministic (``seed`` ignored).
     """
     kind = str(level).lower().replace("-", "_").replace("√", "sqrt")
@@ -170,7 +170,7 @@ def noise_then_simplify(V: np.ndarray, F: np.ndarray, level: Any = (0.0025, 20),
                         seed: int = 0) -> Mesh:
     """The paper's fig. 18b: Gaussian noise, then simplification to 80 % of the faces.
 
-    ``level`` = (σ as a fraction of d̄ — see :func:`meshmark.attacks.gaussian_noise` —,
+    ``level`` = (σ as a fraction of d̄ — see :func:`meshmark.evaluation.attacks.gaussian_noise` —,
     % of faces removed), a pair or the text "0.0025,20". ``seed`` drives the noise.
     """
     sigma, removed = core.pair_level(level, "noise_then_simplify")
@@ -192,7 +192,7 @@ def smooth_then_simplify(V: np.ndarray, F: np.ndarray, level: Any = (9, 20),
 
 # --------------------------------------------------------------------------- tables
 
-#: The pymeshlab attacks, by name (same spec type as :data:`meshmark.attacks.ATTACKS`).
+#: The pymeshlab attacks, by name (same spec type as :data:`meshmark.evaluation.attacks.ATTACKS`).
 MESHLAB_ATTACKS: dict[str, AttackSpec] = {
     s.name: s
     for s in [

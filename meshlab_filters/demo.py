@@ -10,7 +10,7 @@ import numpy as np
 import pymeshlab
 
 import meshmark
-from meshmark.metrics import diffusion_error, laplacian_error
+from meshmark.evaluation.metrics import diffusion_error, laplacian_error
 
 DEMO_ATTACKS: tuple[tuple[str, object], ...] = (
     ("noise", 0.1),

@@ -30,7 +30,9 @@ import numpy as np
 import pymeshlab
 
 import meshmark
-from meshmark.errors import MeshError, MeshmarkError
+from meshmark import defaults
+from meshmark.errors import MeshError
+from meshmark.files import check_target
 
 __all__ = ["arrays_to_mesh", "embed_watermark", "mesh_to_arrays", "verify_watermark"]
 
@@ -87,19 +89,12 @@ def _layer(ms: pymeshlab.MeshSet, mesh_id: int, what: str) -> pymeshlab.Mesh:
     return ms.mesh(int(mesh_id))
 
 
-def _check_key_target(key_path: Path, force: bool) -> None:
-    """Fail before the (expensive) embedding when the key cannot be written."""
-    if not key_path.parent.is_dir():
-        raise MeshmarkError(f"cannot write {key_path}: folder {key_path.parent} does not exist")
-    if key_path.is_dir():
-        raise MeshmarkError(f"cannot write {key_path}: it is a directory")
-    if key_path.exists() and not force:
-        raise MeshmarkError(f"{key_path} exists; use --force to overwrite it")
-
-
 def embed_watermark(ms: pymeshlab.MeshSet, *, key_path: str | os.PathLike, seed: int = 0,
-                    bits: int = 32, message: str | None = None, strength: float | None = None,
-                    patch_size: int = 500, band: float = 0.1, scheme: str = "meshmark",
+                    bits: int = defaults.DEFAULT_BITS, message: str | None = None,
+                    strength: float | None = None, max_mrms: float | None = None,
+                    patch_size: int = defaults.DEFAULT_PATCH_SIZE,
+                    band: float = defaults.DEFAULT_BAND, scheme: str = defaults.DEFAULT_SCHEME,
+                    adaptive: bool = False, tangent: float | None = None,
                     force: bool = False) -> dict[str, Any]:
     """Watermark the current mesh into a new layer and save the key.
 
@@ -109,42 +104,59 @@ def embed_watermark(ms: pymeshlab.MeshSet, *, key_path: str | os.PathLike, seed:
     to ``key_path`` (never over an existing file unless ``force``). The layer is added
     only after the key is saved, so a failure leaves the MeshSet as it was.
 
+    pymeshlab triangulates polygons when it loads a file: to write the marked mesh with
+    its quads, UVs and everything else kept, save it with
+    ``meshlab_filters.io.save_mesh_like(load_mesh(path), V_w, out)`` instead of
+    ``ms.save_current_mesh``.
+
     Args:
         ms: the MeshSet; its current mesh is the original.
         key_path: where the JSON key goes.
-        seed, bits, message, patch_size, band, scheme: see ``meshmark.embed``.
+        seed, bits, message, patch_size, band, scheme, adaptive, tangent: see
+            ``meshmark.embed``.
         strength: α as a fraction of the bounding-box diagonal; None = the core default.
+        max_mrms: instead of ``strength``, the strongest mark whose MRMS (% of the bbox
+            diagonal) stays within this budget.
         force: overwrite an existing key file.
 
     Returns:
         dict with ``layer_id`` (new mesh id), ``original_id``, ``key_path``, ``bits``,
         ``alpha`` (absolute strength, mesh units), ``strength``, ``scheme``, ``seed``,
-        ``patches`` and ``message``.
+        ``patches``, ``message`` and ``mrms`` (the measured MRMS with ``max_mrms``).
 
     Raises:
-        MeshmarkError (MeshError, PayloadError, ...): bad mesh, payload too large for
-        the mesh, key file exists, ...
+        MeshmarkError (MeshError, PayloadError, FileError, ...): bad mesh, payload too
+        large for the mesh, key file exists (pass ``force=True``), ...
     """
-    key_file = Path(key_path)
-    _check_key_target(key_file, force)
+    from meshmark.usecases import embed_and_save
+
+    check_target(key_path, force=force)  # before the (expensive) embedding
     if ms.mesh_number() == 0:
         raise MeshError("embed_watermark: the MeshSet is empty (load a mesh first)")
     original_id = ms.current_mesh_id()
     mesh = ms.current_mesh()
     V, F = mesh_to_arrays(mesh)
-    if strength is None:
-        strength = meshmark.DEFAULT_STRENGTH
-    V_w, key = meshmark.embed(V, F, seed=seed, bits=bits, message=message,
-                              strength=strength, patch_size=patch_size, band=band,
-                              scheme=scheme)
-    new_mesh = arrays_to_mesh(V_w, F, like=mesh)
-    key.save(key_file, force=force)
-    name = mesh.label() or "mesh"
-    ms.add_mesh(new_mesh, mesh_name=f"{name} (watermarked)", set_as_current=True)
+    budget = None
+    if max_mrms is not None:
+        from meshlab_filters.budget import mrms_budget
+
+        budget = mrms_budget(max_mrms)
+
+    def add_layer(outcome: Any) -> int:
+        name = mesh.label() or "mesh"
+        ms.add_mesh(arrays_to_mesh(outcome.V_w, F, like=mesh),
+                    mesh_name=f"{name} (watermarked)", set_as_current=True)
+        return int(ms.current_mesh_id())
+
+    outcome = embed_and_save(V, F, key_path=key_path, strength=strength, budget=budget,
+                             force=force, after=add_layer, seed=seed, bits=bits,
+                             message=message, patch_size=patch_size, band=band, scheme=scheme,
+                             adaptive=adaptive or None, tangent=tangent)
+    key = outcome.key
     return {
-        "layer_id": int(ms.current_mesh_id()),
+        "layer_id": outcome.after,
         "original_id": int(original_id),
-        "key_path": str(key_file),
+        "key_path": str(Path(key_path)),
         "bits": int(key.bits),
         "alpha": float(key.alpha),
         "strength": float(key.strength),
@@ -152,11 +164,13 @@ def embed_watermark(ms: pymeshlab.MeshSet, *, key_path: str | os.PathLike, seed:
         "seed": int(key.seed),
         "patches": int(key.n_patches),
         "message": key.message,
+        "mrms": outcome.distortion,
     }
 
 
 def verify_watermark(ms: pymeshlab.MeshSet, *, original_id: int, suspect_id: int,
-                     key_path: str | os.PathLike, threshold: float = 0.8) -> dict[str, Any]:
+                     key_path: str | os.PathLike,
+                     threshold: float = defaults.DEFAULT_THRESHOLD) -> dict[str, Any]:
     """Is the key's watermark in layer ``suspect_id``, given the original in ``original_id``?
 
     The suspect may have been attacked (any connectivity, pose, scale); the core

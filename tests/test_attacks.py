@@ -1,4 +1,4 @@
-"""Attacks of SPEC §4 (meshmark.attacks, meshlab_filters.attacks) do what they claim.
+"""Attacks of SPEC §4 (meshmark.evaluation.attacks, meshlab_filters.attacks) do what they claim.
 
 Checked numerically on the real cow (2,903 vertices, 5,804 faces), loaded with pymeshlab.
 """
@@ -14,8 +14,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from meshlab_filters import attacks as ml
-from meshmark import attacks as A
 from meshmark.errors import MeshmarkError
+from meshmark.evaluation import attacks as A
 from meshmark.mesh import adjacency
 
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"

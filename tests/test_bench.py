@@ -8,9 +8,9 @@ import time
 
 import pytest
 
-from meshlab_filters.bench import Cell, ResultCache, code_version, spec_key
-from meshlab_filters.bench_models import paper_vertices_for, scaled_basis
-from meshlab_filters.bench_plan import paper_rows, standard_rows
+from meshlab_filters.bench.engine import Cell, ResultCache, code_version, spec_key
+from meshlab_filters.bench.models import paper_vertices_for, scaled_basis
+from meshlab_filters.bench.plan import paper_rows, standard_rows
 from meshlab_filters.cli import main
 
 from .conftest import shared_mesh
@@ -107,8 +107,8 @@ def test_plan_lists_every_standard_level_and_the_papers_rows():
 
 def test_scheme_labels_map_to_embed_options_that_the_core_accepts(cow):
     import meshmark
-    from meshlab_filters.bench import ADAPTIVE, NORMAL_ONLY, scheme_options
-    from meshlab_filters.bench_plan import BENCH_SCHEMES
+    from meshlab_filters.bench.engine import ADAPTIVE, NORMAL_ONLY, scheme_options
+    from meshlab_filters.bench.plan import BENCH_SCHEMES
 
     assert scheme_options(NORMAL_ONLY) == {"scheme": "meshmark", "tangent": 0.0}
     assert scheme_options(ADAPTIVE) == {"scheme": "meshmark", "adaptive": True}

@@ -25,7 +25,9 @@ MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
 SCRIPT = ROOT / "tests" / "blender_scripts" / "run_case.py"
 sys.path.insert(0, str(ROOT))
 
-from blender_addon import build, meshio  # noqa: E402
+from blender_addon import build  # noqa: E402
+from meshmark import formats  # noqa: E402
+from meshmark.errors import MeshError  # noqa: E402
 
 HAS_BPY = subprocess.run([sys.executable, "-c", "import importlib.util as u; "
                           "raise SystemExit(u.find_spec('bpy') is None)"]).returncode == 0
@@ -65,8 +67,9 @@ def test_obj_writer_round_trips_float64_and_vertex_order_exactly(tmp_path: Path)
     rng = np.random.default_rng(1)
     V = rng.standard_normal((50, 3)) * 1e3
     F = rng.integers(0, 40, (30, 3))  # vertices 40..49 stay unreferenced
-    path = meshio.write_obj(tmp_path / "m.obj", V, F, comment="test")
-    V2, F2 = meshio.read_mesh_file(path)
+    path = formats.save_mesh(V, F, tmp_path / "m.obj")  # the add-on's original file
+    mesh = formats.load_mesh(path)
+    V2, F2 = mesh.V, mesh.F
     assert np.array_equal(V2, V)
     assert np.array_equal(F2, F)
     assert not list(tmp_path.glob(".*tmp")), "atomic write left a temp file"
@@ -88,17 +91,18 @@ def test_reader_reads_off_and_ply_in_file_order_and_fans_polygons(tmp_path: Path
     (tmp_path / "b.ply").write_bytes(header.format(fmt="binary_little_endian").encode() + body)
     expected_F = np.array([[0, 1, 2], [0, 2, 3], [0, 1, 4]])
     for name in ("m.off", "a.ply", "b.ply"):
-        V2, F2 = meshio.read_mesh_file(tmp_path / name)
+        mesh = formats.load_mesh(tmp_path / name)
+        V2, F2 = mesh.V, mesh.F
         assert np.array_equal(V2, V), name
         assert np.array_equal(F2, expected_F), name
 
 
 def test_reader_rejects_missing_and_unknown_files_with_one_sentence(tmp_path: Path) -> None:
-    with pytest.raises(meshio.MeshFileError, match="not found"):
-        meshio.read_mesh_file(tmp_path / "nope.obj")
+    with pytest.raises(MeshError, match="does not exist"):
+        formats.load_mesh(tmp_path / "nope.obj")
     (tmp_path / "x.fbx").write_text("x")
-    with pytest.raises(meshio.MeshFileError, match="unsupported"):
-        meshio.read_mesh_file(tmp_path / "x.fbx")
+    with pytest.raises(MeshError, match="unknown mesh format"):
+        formats.load_mesh(tmp_path / "x.fbx")
 
 
 def test_build_makes_absolute_core_imports_relative() -> None:
@@ -125,9 +129,13 @@ def test_bundled_core_copy_imports_as_a_subpackage(tmp_path: Path) -> None:
     build.copy_core(pkg / "vendor" / "meshmark")
     code = ("import sys; sys.path.insert(0, sys.argv[1]); import importlib; "
             "m = importlib.import_module('ext.vendor.meshmark'); "
-            "import ext.vendor.meshmark.attacks; "
+            "import ext.vendor.meshmark.formats, ext.vendor.meshmark.usecases; "
+            "import ext.vendor.meshmark.alignment.registration; "
             "assert m.__file__.startswith(sys.argv[1]), m.__file__; "
-            "assert m.embed and m.verify and m.Key")
+            "assert m.embed and m.verify and m.Key; "
+            "import importlib.util as u; "
+            "assert u.find_spec('ext.vendor.meshmark.evaluation') is None; "
+            "assert u.find_spec('ext.vendor.meshmark.registry') is None")
     proc = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True,
                           text=True, cwd=tmp_path, timeout=120)
     assert proc.returncode == 0, proc.stderr

@@ -1,4 +1,4 @@
-"""The global geodesic shape-distribution descriptor (meshmark.descriptors, issue 6)."""
+"""The global geodesic shape-distribution descriptor (meshmark.registry.descriptors, issue 6)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from meshmark.descriptors import (
+from meshmark.registry.descriptors import (
     BLOCKS,
     DESCRIPTOR_LENGTH,
     N_BINS,
@@ -134,11 +134,12 @@ def test_registration_residual_separates_an_attacked_copy_from_another_model(cow
     F_crop = F[np.all(keep[F], axis=1)]
     noisy = V + rng.uniform(-1, 1, V.shape) * 0.002 * np.linalg.norm(V - V.mean(0), axis=1).mean()
     suspect = random_similarity(noisy, 2)
-    own = alignment_residual(suspect, F_crop, V, F)
-    other = alignment_residual(suspect, F_crop, *load_arrays(shared_mesh("spot.obj")))
+    own = alignment_residual(V, F, V_suspect=suspect, F_suspect=F_crop)
+    V_spot, F_spot = load_arrays(shared_mesh("spot.obj"))
+    other = alignment_residual(V_spot, F_spot, V_suspect=suspect, F_suspect=F_crop)
     assert own < 0.02 < 0.1 < other
 
 
 def test_registration_residual_is_zero_for_a_moved_exact_copy(cow):
     V, F = cow
-    assert alignment_residual(random_similarity(V, 4), F, V, F) < 1e-6
+    assert alignment_residual(V, F, V_suspect=random_similarity(V, 4), F_suspect=F) < 1e-6

@@ -1,4 +1,4 @@
-"""Tests of the paper's visual error metrics D and G (meshmark.metrics)."""
+"""Tests of the paper's visual error metrics D and G (meshmark.evaluation.metrics)."""
 
 from __future__ import annotations
 
@@ -8,14 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshmark.metrics import (
+from meshmark.diffusion import (
     CAUCHY_C,
-    diffusion_error,
     diffusion_operator,
-    geometric_laplacian,
-    laplacian_error,
     per_vertex_diffusion,
     submesh_diffusion,
+)
+from meshmark.evaluation.metrics import (
+    diffusion_error,
+    geometric_laplacian,
+    laplacian_error,
 )
 
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"

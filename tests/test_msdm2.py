@@ -1,4 +1,4 @@
-"""Tests of the MSDM2 perceptual metric (meshmark.msdm2)."""
+"""Tests of the MSDM2 perceptual metric (meshmark.evaluation.msdm2)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshmark.msdm2 import closest_points, mean_curvature, msdm2, msdm2_directed
+from meshmark.evaluation.msdm2 import closest_points, mean_curvature, msdm2, msdm2_directed
 
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
 
@@ -104,7 +104,7 @@ def test_closest_points_match_brute_force(cow):
     np.testing.assert_allclose(np.einsum("ij,ijk->ik", bary, V[F[face]]), Q, atol=1e-12)
     # brute force over dense barycentric grids of the 60 nearest triangles would be
     # approximate; instead compare against every triangle with the same exact routine
-    from meshmark.msdm2 import _triangle_barycentric
+    from meshmark.evaluation.msdm2 import _triangle_barycentric
 
     A, B, C = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     AB, AC = B - A, C - A

@@ -1,4 +1,5 @@
-"""meshmark.registration: recovering similarity, anisotropic, cropped and simplified suspects."""
+"""meshmark.alignment.registration: recovering similarity, anisotropic, cropped and
+simplified suspects."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from meshmark.alignment.registration import register_to
 from meshmark.errors import MeshError
-from meshmark.registration import register_to
 
 pymeshlab = pytest.importorskip("pymeshlab")
 
@@ -78,7 +79,7 @@ def test_similarity_recovered_without_correspondence(cow, scale):
     fwd, inv = _similarity(int(scale * 10), scale, diag)
     Vs = fwd(V)
     Fs = F[np.random.default_rng(1).permutation(len(F))]  # forces the ICP path
-    reg = register_to(Vs, Fs, V, F)
+    reg = register_to(V, F, V_suspect=Vs, F_suspect=Fs)
     assert reg.affine is None
     assert abs(reg.scale * scale - 1) < 1e-10
     assert np.abs(reg.transform(Vs) - inv(Vs)).max() < 1e-9 * diag
@@ -90,7 +91,7 @@ def test_same_connectivity_uses_correspondence(cow):
     V, F = cow
     diag = _diag(V)
     fwd, _ = _similarity(3, 0.25, diag)
-    reg = register_to(fwd(V), F, V, F)
+    reg = register_to(V, F, V_suspect=fwd(V), F_suspect=F)
     assert np.abs(reg.V - V).max() < 1e-10 * diag
     assert reg.affine is None
 
@@ -101,12 +102,12 @@ def test_anisotropic_attack_recovered(maxplanck):
     diag = _diag(V)
     A = Rotation.from_euler("y", 20, degrees=True).as_matrix() @ np.diag([1.0, 1.0, 2.0])
     Vs = V @ A.T
-    reg = register_to(Vs, F[::-1].copy(), V, F)
+    reg = register_to(V, F, V_suspect=Vs, F_suspect=F[::-1].copy())
     assert reg.affine is not None
     assert np.abs(reg.affine - np.linalg.inv(A)).max() < 1e-8
     assert np.abs(reg.V - V).max() < 1e-8 * diag
 
-    rigid = register_to(Vs, F[::-1].copy(), V, F, allow_affine=False)
+    rigid = register_to(V, F, V_suspect=Vs, F_suspect=F[::-1].copy(), allow_affine=False)
     assert rigid.affine is None
     assert rigid.rms > 100 * reg.rms + 1e-3 * diag
 
@@ -116,7 +117,7 @@ def test_anisotropic_after_simplification(maxplanck):
     diag = _diag(V)
     A = Rotation.from_euler("y", 20, degrees=True).as_matrix() @ np.diag([1.0, 1.0, 2.0])
     Vs, Fs = _simplify(V @ A.T, F, 0.8)
-    reg = register_to(Vs, Fs, V, F)
+    reg = register_to(V, F, V_suspect=Vs, F_suspect=Fs)
     assert reg.affine is not None
     err = np.abs(reg.transform(V @ A.T) - V).max()
     assert err < 5e-3 * diag
@@ -128,7 +129,7 @@ def test_plane_crop_30_percent(cow, axis):
     diag = _diag(V)
     fwd, inv = _similarity(7, 3.0, diag)
     Vc, Fc, _ = plane_crop(V, F, 0.3, axis)
-    reg = register_to(fwd(Vc), Fc, V, F)
+    reg = register_to(V, F, V_suspect=fwd(Vc), F_suspect=Fc)
     assert np.abs(reg.V - Vc).max() < 1e-9 * diag
 
 
@@ -137,7 +138,7 @@ def test_plane_crop_50_percent(maxplanck):
     diag = _diag(V)
     fwd, _ = _similarity(11, 0.2, diag)
     Vc, Fc, _ = plane_crop(V, F, 0.5, (0, 1, 0))
-    reg = register_to(fwd(Vc), Fc, V, F)
+    reg = register_to(V, F, V_suspect=fwd(Vc), F_suspect=Fc)
     assert np.abs(reg.V - Vc).max() < 1e-9 * diag
 
 
@@ -146,7 +147,7 @@ def test_strong_simplification(maxplanck):
     diag = _diag(V)
     fwd, inv = _similarity(5, 4.0, diag)
     Vs, Fs = _simplify(V, F, 0.9)
-    reg = register_to(fwd(Vs), Fs, V, F)
+    reg = register_to(V, F, V_suspect=fwd(Vs), F_suspect=Fs)
     assert reg.affine is None  # simplification is no stretch
     # the map itself, checked on the original's vertices
     assert np.abs(reg.transform(fwd(V)) - V).max() < 3e-3 * diag
@@ -161,7 +162,7 @@ def test_small_displacement_is_not_absorbed(maxplanck):
     rng = np.random.default_rng(0)
     Vs = V + 2e-4 * diag * rng.choice([-1.0, 1.0], size=(len(V), 1)) * np.ones(3) / np.sqrt(3)
     for Fs in (F, F[::-1].copy()):
-        reg = register_to(Vs, Fs, V, F)
+        reg = register_to(V, F, V_suspect=Vs, F_suspect=Fs)
         assert reg.affine is None
         assert np.abs(reg.transform(V) - V).max() < 2e-5 * diag
 
@@ -173,7 +174,7 @@ def test_noise_then_similarity(cow):
     rng = np.random.default_rng(2)
     Vn = V + rng.uniform(-1, 1, V.shape) * 0.005 * dbar
     fwd, _ = _similarity(9, 0.5, diag)
-    reg = register_to(fwd(Vn), F[::-1].copy(), V, F)
+    reg = register_to(V, F, V_suspect=fwd(Vn), F_suspect=F[::-1].copy())
     assert reg.affine is None
     assert np.abs(reg.transform(fwd(V)) - V).max() < 1e-3 * diag
 
@@ -181,18 +182,18 @@ def test_noise_then_similarity(cow):
 def test_seed_reproducible(cow):
     V, F = cow
     Vc, Fc, _ = plane_crop(V, F, 0.3, (0, 1, 0))
-    a = register_to(Vc * 2.0, Fc, V, F, seed=4)
-    b = register_to(Vc * 2.0, Fc, V, F, seed=4)
+    a = register_to(V, F, V_suspect=Vc * 2.0, F_suspect=Fc, seed=4)
+    b = register_to(V, F, V_suspect=Vc * 2.0, F_suspect=Fc, seed=4)
     assert np.array_equal(a.V, b.V)
 
 
 def test_bad_input_raises(cow):
     V, F = cow
     with pytest.raises(MeshError):
-        register_to(V[:, :2], F, V, F)
+        register_to(V, F, V_suspect=V[:, :2], F_suspect=F)
     bad = V.copy()
     bad[0, 0] = np.nan
     with pytest.raises(MeshError):
-        register_to(bad, F, V, F)
+        register_to(V, F, V_suspect=bad, F_suspect=F)
     with pytest.raises(MeshError):
-        register_to(V, F[:0], V, F)
+        register_to(V, F, V_suspect=V, F_suspect=F[:0])

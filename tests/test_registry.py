@@ -1,4 +1,4 @@
-"""Owner registry (meshmark.registry) and its command line (meshlab_filters.cli_registry)."""
+"""Owner registry (meshmark.registry) and its command line (meshlab_filters.cli.registry)."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshmark.descriptors import DESCRIPTOR_VERSION
 from meshmark.errors import MeshmarkError
 from meshmark.registry import Registry, RegistryError, default_registry_dir
+from meshmark.registry.descriptors import DESCRIPTOR_VERSION
 
 from .conftest import grid_mesh, shared_mesh
 
@@ -163,10 +163,14 @@ def test_entries_of_another_descriptor_version_are_ignored_by_identify(tmp_path)
     assert [m.entry.id for m in best] == new and old[0] not in [m.entry.id for m in best]
 
 
+def _load(path):
+    from meshlab_filters.cli.registry import _load as load
+
+    return load(path)
+
+
 def _two_real_entries(reg: Registry):
     """cow and spot registered with their real files (descriptors are not used here)."""
-    from meshlab_filters.cli_registry import _load
-
     entries = {}
     for name in ("cow.obj", "spot.obj"):
         entries[name] = reg.add(shared_mesh(name), KEY, fake_descriptor(1),
@@ -175,48 +179,48 @@ def _two_real_entries(reg: Registry):
 
 
 def test_rerank_puts_the_original_that_fits_the_suspect_first(tmp_path):
-    from meshlab_filters.cli_registry import rerank
     from meshmark.registry import Match
+    from meshmark.registry.identify import rerank
 
     with Registry(tmp_path / "reg") as reg:
         entries, (V, F) = _two_real_entries(reg)
         suspect = V * 3.0 + [1.0, 2.0, 3.0]  # the descriptor ranked spot first, barely
         matches = [Match(entries["spot.obj"], 0.010), Match(entries["cow.obj"], 0.012)]
-        ranked = rerank(suspect, F, matches)
+        ranked = rerank(suspect, F, matches, load=_load)
     assert [m.entry.name for m in ranked] == ["cow.obj", "spot.obj"]
     assert ranked[0].residual < 1e-6 and ranked[1].residual > 0.1
     assert ranked[0].distance == 0.012  # the descriptor distance is kept
 
 
 def test_rerank_leaves_a_clear_descriptor_winner_alone(tmp_path):
-    from meshlab_filters.cli_registry import RERANK_RATIO, rerank
     from meshmark.registry import Match
+    from meshmark.registry.identify import RERANK_RATIO, rerank
 
     with Registry(tmp_path / "reg") as reg:
         entries, (V, F) = _two_real_entries(reg)
         matches = [Match(entries["spot.obj"], 0.01),
                    Match(entries["cow.obj"], 0.01 * RERANK_RATIO * 1.01)]
-        ranked = rerank(V, F, matches)
+        ranked = rerank(V, F, matches, load=_load)
     assert ranked == matches and all(m.residual is None for m in ranked)
 
 
 def test_rerank_keeps_the_descriptor_order_when_originals_are_missing(tmp_path):
-    from meshlab_filters.cli_registry import rerank
     from meshmark.registry import Match
+    from meshmark.registry.identify import rerank
 
     V, F = grid_mesh(10)
     with Registry(tmp_path / "reg") as reg:
         ids = reg.add_descriptors([("a", fake_descriptor(1)), ("b", fake_descriptor(2))],
                                   descriptor_version=DESCRIPTOR_VERSION)
         matches = [Match(reg.get(ids[0]), 0.010), Match(reg.get(ids[1]), 0.011)]
-        ranked = rerank(V, F, matches)
+        ranked = rerank(V, F, matches, load=_load)
     assert [m.entry.id for m in ranked] == ids
     assert all(m.residual == float("inf") for m in ranked)
 
 
 def test_identify_among_a_thousand_entries_takes_under_a_second(tmp_path):
-    from meshlab_filters.cli_registry import registry_distance
-    from meshmark.descriptors import DESCRIPTOR_LENGTH, N_ROWS
+    from meshmark.registry.descriptors import DESCRIPTOR_LENGTH, N_ROWS
+    from meshmark.registry.identify import registry_distance
 
     rng = np.random.default_rng(0)
     rows = rng.random((1000, N_ROWS, DESCRIPTOR_LENGTH)).astype(np.float32)

@@ -1,4 +1,4 @@
-"""meshmark.remesh: resampling an aligned suspect on the original's connectivity."""
+"""meshmark.alignment.remesh: resampling an aligned suspect on the original's connectivity."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-import meshmark.remesh as remesh
+import meshmark.alignment.remesh as remesh
+from meshmark.alignment.remesh import mean_edge_length, remesh_onto
 from meshmark.errors import MeshError
 from meshmark.mesh import vertex_normals
-from meshmark.remesh import mean_edge_length, remesh_onto
 
 pymeshlab = pytest.importorskip("pymeshlab")
 
@@ -59,7 +59,7 @@ def maxplanck():
 
 def test_same_connectivity_is_exact(cow):
     V, F = cow
-    V_hat, missing = remesh_onto(V, F, V.copy(), F.copy())
+    V_hat, missing = remesh_onto(V, F, V_suspect=V.copy(), F_suspect=F.copy())
     assert np.array_equal(V_hat, V) and not missing.any()
 
 
@@ -67,14 +67,14 @@ def test_same_connectivity_returns_suspect_positions(cow):
     # The paper's "same connectivity" case: tangential motion is kept, not projected out.
     V, F = cow
     Vs = V + np.random.default_rng(0).normal(scale=1e-3, size=V.shape)
-    V_hat, missing = remesh_onto(V, F, Vs, F)
+    V_hat, missing = remesh_onto(V, F, V_suspect=Vs, F_suspect=F)
     assert np.array_equal(V_hat, Vs) and not missing.any()
 
 
 def test_unattacked_general_path_is_exact(cow):
     V, F = cow
     Fs = F[np.random.default_rng(3).permutation(len(F))][:, [1, 2, 0]]
-    V_hat, missing = remesh_onto(V, F, V, Fs)
+    V_hat, missing = remesh_onto(V, F, V_suspect=V, F_suspect=Fs)
     assert not missing.any()
     assert np.abs(V_hat - V).max() < 1e-12
 
@@ -85,7 +85,7 @@ def test_unreferenced_vertices_keep_position():
     ref[F.ravel()] = True
     assert (~ref).sum() == 1113
     Vs, Fs = _simplify(V, F, 0.5)
-    V_hat, missing = remesh_onto(V, F, Vs, Fs)
+    V_hat, missing = remesh_onto(V, F, V_suspect=Vs, F_suspect=Fs)
     assert not missing[~ref].any()
     assert np.array_equal(V_hat[~ref], V[~ref])
     assert missing[ref].mean() < 0.01
@@ -95,7 +95,7 @@ def test_simplified_suspect_close_to_surface(maxplanck):
     V, F = maxplanck
     h = mean_edge_length(V, F)
     Vs, Fs = _simplify(V, F, 0.9)
-    V_hat, missing = remesh_onto(V, F, Vs, Fs)
+    V_hat, missing = remesh_onto(V, F, V_suspect=Vs, F_suspect=Fs)
     assert missing.mean() < 0.02
     moved = np.linalg.norm(V_hat - V, axis=1)[~missing]
     assert np.median(moved) < 0.1 * h and moved.max() <= 4 * h + 1e-12
@@ -119,7 +119,7 @@ def test_simplified_suspect_close_to_surface(maxplanck):
 def test_crop_marks_cropped_vertices_missing(cow):
     V, F = cow
     Vc, Fc, kept = _crop(V, F, 0.3, (1, 0, 0))
-    V_hat, missing = remesh_onto(V, F, Vc, Fc)
+    V_hat, missing = remesh_onto(V, F, V_suspect=Vc, F_suspect=Fc)
     cropped = np.ones(len(V), bool)
     cropped[kept] = False
     assert not missing[kept].any()
@@ -134,12 +134,12 @@ def test_max_distance_bounds_the_search(cow):
     N = vertex_normals(V, F)
     Vs = V + 2 * h * N  # an inflated copy: every line crosses it ~2h away
     Fs = F[::-1].copy()
-    _, missing_near = remesh_onto(V, F, Vs, Fs)
-    _, missing_far = remesh_onto(V, F, Vs, Fs, max_distance=0.5 * h)
+    _, missing_near = remesh_onto(V, F, V_suspect=Vs, F_suspect=Fs)
+    _, missing_far = remesh_onto(V, F, V_suspect=Vs, F_suspect=Fs, max_distance=0.5 * h)
     assert missing_near.mean() < 0.05
     assert missing_far.mean() > 0.95
     shifted = V + 100 * h
-    _, missing_all = remesh_onto(V, F, shifted, Fs)
+    _, missing_all = remesh_onto(V, F, V_suspect=shifted, F_suspect=Fs)
     assert missing_all.all()
 
 
@@ -155,7 +155,7 @@ def test_rays_are_batched(cow, monkeypatch):
 
     monkeypatch.setattr(remesh, "_line_hits", counting)
     Vs, Fs = _simplify(V, F, 0.5)
-    remesh_onto(V, F, Vs, Fs)
+    remesh_onto(V, F, V_suspect=Vs, F_suspect=Fs)
     assert 1 <= len(calls) <= 10 and max(calls) > 1000
 
 
@@ -163,16 +163,16 @@ def test_explicit_normals_and_bad_shapes(cow):
     V, F = cow
     Fs = F[::-1].copy()
     N = vertex_normals(V, F) * 3.0  # non-unit directions are accepted
-    V_hat, missing = remesh_onto(V, F, V, Fs, normals=N)
+    V_hat, missing = remesh_onto(V, F, V_suspect=V, F_suspect=Fs, normals=N)
     assert not missing.any() and np.abs(V_hat - V).max() < 1e-12
     with pytest.raises(MeshError):
-        remesh_onto(V, F, V, Fs, normals=N[:10])
+        remesh_onto(V, F, V_suspect=V, F_suspect=Fs, normals=N[:10])
     with pytest.raises(MeshError):
-        remesh_onto(V, F, V[:, :2], Fs)
+        remesh_onto(V, F, V_suspect=V[:, :2], F_suspect=Fs)
 
 
 def _umbrella(V: np.ndarray, F: np.ndarray, iterations: int) -> np.ndarray:
-    from meshmark.attacks import umbrella_smoothing
+    from meshmark.evaluation.attacks import umbrella_smoothing
 
     return umbrella_smoothing(V, F, iterations)[0]
 
@@ -183,7 +183,7 @@ def test_cropped_and_reordered_copy_is_matched_exactly_with_cut_vertices_missing
     perm = np.random.default_rng(0).permutation(len(Vc))
     inv = np.argsort(perm)
     Vp = Vc[perm] + 1e-4  # re-ordered, slightly moved
-    V_hat, missing = remesh.match_vertices(V, F, Vp, inv[Fc])
+    V_hat, missing = remesh.match_vertices(V, F, V_suspect=Vp, F_suspect=inv[Fc])
     np.testing.assert_allclose(V_hat[kept], V[kept] + 1e-4, atol=1e-12)
     cut = np.setdiff1d(np.arange(len(V)), kept)
     assert not missing[kept].any() and missing[cut].all()
@@ -195,7 +195,7 @@ def test_smoothed_then_cropped_copy_is_matched_by_growing_across_faces(cow):
     moved = np.linalg.norm(Vs - V, axis=1) / mean_edge_length(V, F)
     assert (moved > remesh.MATCH_TOLERANCE).mean() > 0.5
     Vc, Fc, kept = _crop(Vs, F, 0.1, (0, 1, 0))
-    got = remesh.match_vertices(V, F, Vc, Fc)
+    got = remesh.match_vertices(V, F, V_suspect=Vc, F_suspect=Fc)
     assert got is not None
     V_hat, missing = got
     found = ~missing[kept]
@@ -221,7 +221,8 @@ def _flip_one_edge(F: np.ndarray) -> np.ndarray:
 
 def test_simplified_or_retriangulated_copy_is_not_matched(cow):
     V, F = cow
-    assert remesh.match_vertices(V, F, *_simplify(V, F, 0.5)) is None
+    Vs_simple, Fs_simple = _simplify(V, F, 0.5)
+    assert remesh.match_vertices(V, F, V_suspect=Vs_simple, F_suspect=Fs_simple) is None
     Vs = _umbrella(V, F, 7)
-    assert remesh.match_vertices(V, F, Vs, F[:-1]) is not None  # control: grows
-    assert remesh.match_vertices(V, F, Vs, _flip_one_edge(F[:-1])) is None
+    assert remesh.match_vertices(V, F, V_suspect=Vs, F_suspect=F[:-1]) is not None  # control: grows
+    assert remesh.match_vertices(V, F, V_suspect=Vs, F_suspect=_flip_one_edge(F[:-1])) is None

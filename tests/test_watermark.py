@@ -150,7 +150,7 @@ def test_meshmark_mark_has_a_tangential_part_of_the_requested_rms(cow):
 
 
 def test_tangential_channel_lowers_bit_errors_under_gaussian_noise(cow):
-    from meshmark.attacks import gaussian_noise
+    from meshmark.evaluation.attacks import gaussian_noise
 
     V, F = cow
     errors = {}

@@ -1,35 +1,7 @@
-"""Registration of a suspect mesh onto the original (extraction step (i) of the paper, §3.2).
-
-The suspect is an attacked copy of the original: moved by a similarity (any rotation, uniform
-scale 0.1–10, translation), possibly stretched (the paper's ×2-in-Z-then-20°-about-Y attack),
-cropped by a plane, simplified, noised or smoothed. ``register_to`` finds the map that puts it
-back into the original's frame, in three stages:
-
-1. *Initial alignment.* The area-weighted surface moments of both meshes give principal frames;
-   every one of the 24 proper signed axis permutations between them is a rotation hypothesis,
-   combined with a few scales (cropping shrinks the suspect's spread, so the moment ratio
-   over-estimates the scale). Each hypothesis gets a few trimmed point-to-point ICP steps and a
-   two-sided trimmed nearest-neighbour score; the best ones are refined further.
-2. *Similarity ICP*, point-to-plane, against the original's vertices and face centroids with
-   their normals, trimming outliers (the part of the original that a crop removed never
-   attracts suspect points, because correspondences go suspect → original).
-3. *Affine refinement* (when allowed): ICP over affine maps with pairs in both directions
-   (so the map cannot squash the suspect), started from the similarity and, when the
-   similarity residual is large, from a solid-moment whitening of both meshes (which reduces
-   a stretch to a rotation, found by the search of stage 1). Kept only when it halves the
-   residual and its stretch is plausible:
-   a stretch leaves a residual of the order of the stretch itself, whereas the watermark or
-   noise leave residuals that no global affine map can explain, so the similarity is kept.
-
-Decisions are taken on a few thousand suspect points; only the chosen map is polished on up to
-20,000 (point-to-plane converges quadratically, so a pure similarity comes back to round-off).
-
-When the suspect has exactly the original's faces (only positions attacked), vertex i of the
-suspect is vertex i of the original, and a closed-form Procrustes fit on those pairs replaces
-the search: it is exact for a pure similarity.
-
-All distances are in the original's units. numpy/scipy only.
-"""
+"""The search behind ``register_to`` for a suspect of another connectivity: initial
+alignment from surface moments (24 signed axis permutations × a few scales), trimmed
+point-to-plane similarity ICP, and the guarded affine stage (see
+``meshmark.alignment.registration`` for the method and why each guard is there)."""
 
 from __future__ import annotations
 
@@ -41,9 +13,8 @@ from scipy.linalg import LinAlgError, cho_factor, cho_solve
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from .errors import MeshError
-from .mesh import face_normals, referenced_mask, vertex_normals
-from .pose import umeyama
+from ..errors import MeshError
+from ..mesh import face_normals, referenced_mask, vertex_normals
 
 # Number of suspect points used while searching the initial hypotheses, and in the fine stage.
 _COARSE_POINTS = 400
@@ -64,46 +35,6 @@ _AFFINE_MIN_RMS = 1e-9
 _STRETCH_RMS = 2e-3
 # Largest per-axis stretch (relative to the similarity scale) an accepted affine map may have.
 _MAX_STRETCH = 4.0
-
-
-@dataclass
-class Registration:
-    """Result of ``register_to``; maps suspect coordinates into the original's frame.
-
-    ``transform(X) = X @ linear.T + translation`` where ``linear`` is ``affine`` when the affine
-    refinement was accepted, else ``scale * rotation``.
-
-    Attributes:
-        V: (n, 3) float64, all suspect vertices mapped into the original's frame.
-        scale: uniform scale of the similarity part (for an affine map, ``|det|^(1/3)``).
-        rotation: (3, 3) proper rotation of the similarity part (closest rotation for affine).
-        translation: (3,) translation, original units.
-        affine: (3, 3) general linear part when accepted, else None.
-        rms: RMS point-to-surface residual of the inlier suspect vertices, original units.
-        inlier_fraction: fraction of the sampled suspect vertices within the inlier threshold
-            (3 robust standard deviations of the residual, at least 1e-3 of the original's
-            bounding-box diagonal) of the original surface.
-    """
-
-    V: np.ndarray
-    scale: float
-    rotation: np.ndarray
-    translation: np.ndarray
-    affine: np.ndarray | None
-    rms: float
-    inlier_fraction: float
-
-    @property
-    def linear(self) -> np.ndarray:
-        """(3, 3) linear part of the map."""
-        if self.affine is not None:
-            return self.affine
-        return self.scale * self.rotation
-
-    def transform(self, X: np.ndarray) -> np.ndarray:
-        """Map (k, 3) suspect coordinates into the original's frame; returns (k, 3) float64."""
-        X = np.asarray(X, dtype=np.float64)
-        return X @ self.linear.T + self.translation
 
 
 # ----------------------------------------------------------------------------- geometry helpers
@@ -204,7 +135,7 @@ def _robust_threshold(d: np.ndarray, floor: float) -> float:
 
 
 @dataclass
-class _Target:
+class Target:
     """The original surface as points (vertices + face centroids) with unit normals."""
 
     P: np.ndarray
@@ -213,7 +144,7 @@ class _Target:
     diag: float
 
 
-def _make_target(V: np.ndarray, F: np.ndarray) -> _Target:
+def make_target(V: np.ndarray, F: np.ndarray) -> Target:
     ref = referenced_mask(F, len(V))
     fn = face_normals(V, F)
     P = np.vstack([V[ref], V[F].mean(1)])
@@ -221,7 +152,7 @@ def _make_target(V: np.ndarray, F: np.ndarray) -> _Target:
     diag = float(np.linalg.norm(V[ref].max(0) - V[ref].min(0)))
     if not diag > 0:
         raise MeshError("original mesh is degenerate (zero bounding box)")
-    return _Target(P, N, cKDTree(P), diag)
+    return Target(P, N, cKDTree(P), diag)
 
 
 # ----------------------------------------------------------------------------- ICP stages
@@ -247,7 +178,7 @@ def _similarity_step(
 
 
 def _coarse_icp(
-    X: np.ndarray, target: _Target, s: float, R: np.ndarray, t: np.ndarray, iters: int,
+    X: np.ndarray, target: Target, s: float, R: np.ndarray, t: np.ndarray, iters: int,
     s_lo: float, s_hi: float,
 ) -> tuple[float, np.ndarray, np.ndarray]:
     """Trimmed point-to-plane ICP with scale; keeps the 80 % best pairs, clamps the scale.
@@ -268,7 +199,7 @@ def _coarse_icp(
 
 
 def _two_sided_score(
-    X: np.ndarray, Ysamp_tree: cKDTree, O: np.ndarray, target: _Target,
+    X: np.ndarray, Ysamp_tree: cKDTree, O: np.ndarray, target: Target,
     A: np.ndarray, t: np.ndarray,
 ) -> float:
     """Trimmed mean distances suspect→original (best 90 %) plus original→suspect (best 40 %).
@@ -285,7 +216,7 @@ def _two_sided_score(
 
 
 def _p2p_similarity(
-    X: np.ndarray, target: _Target, s: float, R: np.ndarray, t: np.ndarray, iters: int,
+    X: np.ndarray, target: Target, s: float, R: np.ndarray, t: np.ndarray, iters: int,
 ) -> tuple[float, np.ndarray, np.ndarray]:
     """Point-to-plane similarity ICP with robust trimming, to convergence.
 
@@ -333,7 +264,7 @@ def _apply_affine_update(
 
 
 def _affine_icp(
-    X: np.ndarray, target: _Target, O: np.ndarray | None, A: np.ndarray, t: np.ndarray,
+    X: np.ndarray, target: Target, O: np.ndarray | None, A: np.ndarray, t: np.ndarray,
     iters: int,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Affine ICP: point-to-plane suspect → original rows, optionally with reverse pairs.
@@ -373,20 +304,19 @@ def _affine_icp(
     return A, t
 
 
-def _residuals(X: np.ndarray, target: _Target, A: np.ndarray, t: np.ndarray) -> np.ndarray:
+def _residuals(X: np.ndarray, target: Target, A: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(k,) point-to-plane distances of mapped suspect points to the original surface."""
     Y = X @ A.T + t
     _, j = target.tree.query(Y)
     return np.abs(np.einsum("ij,ij->i", Y - target.P[j], target.N[j]))
 
 
-def _rms_inliers(d: np.ndarray, diag: float) -> tuple[float, float]:
+def rms_inliers(d: np.ndarray, diag: float) -> tuple[float, float]:
     """(rms of the inlier residuals, inlier fraction); threshold as in ``Registration``."""
     keep = d <= _robust_threshold(d, 1e-3 * diag)
     return float(np.sqrt(np.mean(d[keep] ** 2))), float(keep.mean())
 
 
-# ----------------------------------------------------------------------------- public API
 
 
 def _surface_samples(V: np.ndarray, F: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
@@ -403,8 +333,8 @@ def _surface_samples(V: np.ndarray, F: np.ndarray, k: int, rng: np.random.Genera
     return a[f] + r1[:, None] * (b[f] - a[f]) + r2[:, None] * (c[f] - a[f])
 
 
-def _coarse_target(target: _Target, rng: np.random.Generator, W: np.ndarray | None = None,
-                   c: np.ndarray | None = None) -> _Target:
+def _coarse_target(target: Target, rng: np.random.Generator, W: np.ndarray | None = None,
+                   c: np.ndarray | None = None) -> Target:
     """A random subset of the target points for the hypothesis search, optionally mapped by
     x ↦ W (x - c) (normals by W⁻ᵀ)."""
     sub = rng.permutation(len(target.P))[:_COARSE_TARGET]
@@ -413,12 +343,12 @@ def _coarse_target(target: _Target, rng: np.random.Generator, W: np.ndarray | No
         P = (P - c) @ W.T
         N = _unit(N @ _inv3(W))
         diag = float(np.linalg.norm(np.ptp(P, axis=0)))
-    return _Target(P, N, cKDTree(P), diag)
+    return Target(P, N, cKDTree(P), diag)
 
 
 def _initial_alignment(
     Xc: np.ndarray, Vs: np.ndarray, Fs: np.ndarray, Vo: np.ndarray, Fo: np.ndarray,
-    coarse: _Target, rng: np.random.Generator,
+    coarse: Target, rng: np.random.Generator,
 ) -> tuple[float, np.ndarray, np.ndarray]:
     """Search moment-frame hypotheses; returns the best similarity (s, R, t) suspect→original.
 
@@ -458,30 +388,9 @@ def _initial_alignment(
     return s, R, t
 
 
-def _register_paired(
-    Vs: np.ndarray, Vo: np.ndarray, ref: np.ndarray, diag: float, allow_affine: bool,
-) -> tuple[float, np.ndarray, np.ndarray, np.ndarray | None, float, float]:
-    """Closed-form fit when suspect vertex i is original vertex i (same faces).
-
-    Residuals are the pairwise distances; returns (s, R, t, affine or None, rms, inliers).
-    """
-    X, Y = Vs[ref], Vo[ref]
-    s, R, t = umeyama(X, Y)
-    rms, inl = _rms_inliers(np.linalg.norm(X @ (s * R).T + t - Y, axis=1), diag)
-    if allow_affine:
-        H = np.hstack([X, np.ones((len(X), 1))])
-        M, *_ = np.linalg.lstsq(H, Y, rcond=None)
-        A, ta = M[:3].T, M[3]
-        rms_a, inl_a = _rms_inliers(np.linalg.norm(X @ A.T + ta - Y, axis=1), diag)
-        if rms > _AFFINE_MIN_RMS * diag and np.linalg.det(A) > 0 and rms_a < _AFFINE_GAIN * rms:
-            s, R = _decompose(A)
-            return s, R, ta, A, rms_a, inl_a
-    return s, R, t, None, rms, inl
-
-
 def _whitened_alignment(
     X: np.ndarray, Vs: np.ndarray, Fs: np.ndarray, Vo: np.ndarray, Fo: np.ndarray,
-    target: _Target, rng: np.random.Generator,
+    target: Target, rng: np.random.Generator,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """Affine initial alignment: solid-moment whitening, then the rotation search.
 
@@ -506,8 +415,8 @@ def _whitened_alignment(
     return A, co + Wo_inv @ t - A @ cs
 
 
-def _register_icp(
-    Vs: np.ndarray, Fs: np.ndarray, Vo: np.ndarray, Fo: np.ndarray, target: _Target,
+def register_icp(
+    Vs: np.ndarray, Fs: np.ndarray, Vo: np.ndarray, Fo: np.ndarray, target: Target,
     allow_affine: bool, rng: np.random.Generator,
 ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray | None, float, float]:
     """Hypothesis search, similarity ICP, optional affine ICP; see the module docstring.
@@ -523,7 +432,7 @@ def _register_icp(
     s, R, t = _initial_alignment(X[:_COARSE_POINTS], Vs, Fs, Vo, Fo,
                                  _coarse_target(target, rng), rng)
     s, R, t = _p2p_similarity(Xa, target, s, R, t, 50)
-    rms, inl = _rms_inliers(_residuals(Xa, target, s * R, t), target.diag)
+    rms, inl = rms_inliers(_residuals(Xa, target, s * R, t), target.diag)
 
     affine = None
     if allow_affine and rms > _AFFINE_MIN_RMS * target.diag:
@@ -539,7 +448,7 @@ def _register_icp(
         best = None
         for A, ta in starts:
             A, ta = _affine_icp(Xa, target, O, A, ta, 30)
-            rms_a, inl_a = _rms_inliers(_residuals(Xa, target, A, ta), target.diag)
+            rms_a, inl_a = rms_inliers(_residuals(Xa, target, A, ta), target.diag)
             if np.linalg.det(A) > 0 and (best is None or rms_a < best[2]):
                 best = (A, ta, rms_a, inl_a)
         if (
@@ -552,11 +461,11 @@ def _register_icp(
 
     if affine is not None:
         affine, t = _affine_icp(X, target, None, affine, t, 20)
-        s, R = _decompose(affine)
-        rms, inl = _rms_inliers(_residuals(X, target, affine, t), target.diag)
+        s, R = decompose(affine)
+        rms, inl = rms_inliers(_residuals(X, target, affine, t), target.diag)
     else:
         s, R, t = _p2p_similarity(X, target, s, R, t, 50)
-        rms, inl = _rms_inliers(_residuals(X, target, s * R, t), target.diag)
+        rms, inl = rms_inliers(_residuals(X, target, s * R, t), target.diag)
     return s, R, t, affine, rms, inl
 
 
@@ -570,61 +479,8 @@ def _plausible_stretch(A: np.ndarray, s: float) -> bool:
     return bool(sv.max() <= _MAX_STRETCH and sv.min() >= 1.0 / _MAX_STRETCH)
 
 
-def _decompose(A: np.ndarray) -> tuple[float, np.ndarray]:
+def decompose(A: np.ndarray) -> tuple[float, np.ndarray]:
     """Uniform scale |det A|^(1/3) and the closest proper rotation of a 3×3 linear map."""
     U, _, Vt = np.linalg.svd(A)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
     return float(np.cbrt(abs(np.linalg.det(A)))), U @ D @ Vt
-
-
-def register_to(
-    V_suspect: np.ndarray,
-    F_suspect: np.ndarray,
-    V_original: np.ndarray,
-    F_original: np.ndarray,
-    *,
-    allow_affine: bool = True,
-    seed: int = 0,
-) -> Registration:
-    """Align a suspect mesh onto the original.
-
-    Args:
-        V_suspect: (n, 3) suspect vertex positions, any units/frame.
-        F_suspect: (u, 3) int suspect faces.
-        V_original: (m, 3) original vertex positions.
-        F_original: (t, 3) int original faces.
-        allow_affine: try a general affine map after the similarity (anisotropic-scale attack).
-        seed: seeds the point subsampling, so results are reproducible.
-
-    Returns:
-        ``Registration``; ``.V`` are all n suspect vertices in the original's frame.
-
-    Raises:
-        MeshError: when either mesh has no area or too few vertices to register.
-    """
-    Vs = np.asarray(V_suspect, dtype=np.float64)
-    Fs = np.asarray(F_suspect, dtype=np.int64)
-    Vo = np.asarray(V_original, dtype=np.float64)
-    Fo = np.asarray(F_original, dtype=np.int64)
-    for name, V, F in (("suspect", Vs, Fs), ("original", Vo, Fo)):
-        if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
-            raise MeshError(f"{name} mesh must be (n,3) vertices and non-empty (t,3) faces")
-        if not np.isfinite(V).all():
-            raise MeshError(f"{name} mesh has non-finite coordinates")
-    rng = np.random.default_rng(seed)
-    if referenced_mask(Fs, len(Vs)).sum() < 4:
-        raise MeshError("suspect mesh has too few vertices to register")
-    same_connectivity = Fs.shape == Fo.shape and len(Vs) == len(Vo) and np.array_equal(Fs, Fo)
-    if same_connectivity:
-        ref = referenced_mask(Fo, len(Vo))
-        diag = float(np.linalg.norm(Vo[ref].max(0) - Vo[ref].min(0)))
-        s, R, t, affine, rms, inl = _register_paired(Vs, Vo, ref, diag, allow_affine)
-    else:
-        target = _make_target(Vo, Fo)
-        s, R, t, affine, rms, inl = _register_icp(Vs, Fs, Vo, Fo, target, allow_affine, rng)
-    reg = Registration(
-        V=Vs, scale=float(s), rotation=R, translation=t, affine=affine, rms=rms,
-        inlier_fraction=inl,
-    )
-    reg.V = reg.transform(Vs)
-    return reg

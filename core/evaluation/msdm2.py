@@ -54,6 +54,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..errors import MeshError, ParameterError
+
 __all__ = ["msdm2", "msdm2_directed", "mean_curvature", "closest_points"]
 
 N_SCALES = 3
@@ -381,10 +383,10 @@ def _directed(
 ) -> tuple[float, np.ndarray]:
     """MSDM2(X → Y): X's referenced vertices scored against Y (the reference)."""
     if len(X.used) == 0 or len(Y.used) == 0:
-        raise ValueError("both meshes need at least one triangle")
+        raise MeshError("both meshes need at least one triangle")
     maxdim = _max_dim(Y.X)
     if maxdim <= 0:
-        raise ValueError("the reference mesh has a degenerate bounding box")
+        raise MeshError("the reference mesh has a degenerate bounding box")
     Q, face, bary = closest_points(X.X, Y.V, Y.F)
     cY_full = np.zeros(len(Y.V))
     local = np.zeros(len(X.used))
@@ -421,7 +423,7 @@ def msdm2_directed(
         MSDM2 in [0, 1] (0 = identical), optionally with the local map.
     """
     if n_scales < 1:
-        raise ValueError("n_scales must be >= 1")
+        raise ParameterError("n_scales must be >= 1")
     X = _Prepared(V_dist, F_dist)
     value, local = _directed(X, _Prepared(V_ref, F_ref), n_scales)
     if return_local:
@@ -451,7 +453,7 @@ def msdm2(
         n_scales: number of scales (default 3, as in the paper).
     """
     if n_scales < 1:
-        raise ValueError("n_scales must be >= 1")
+        raise ParameterError("n_scales must be >= 1")
     R = _Prepared(V_ref, F_ref)
     D = _Prepared(V_dist, F_dist)
     a, _ = _directed(D, R, n_scales)

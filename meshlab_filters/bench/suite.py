@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
-from typing import Any
 
-from meshlab_filters import bench_plan as plan
-from meshlab_filters.bench import (
+from meshlab_filters.bench import plan, report
+from meshlab_filters.bench.engine import (
     ADAPTIVE,
     Calibration,
     Cell,
@@ -18,54 +16,12 @@ from meshlab_filters.bench import (
     import_core,
     run_specs,
 )
-from meshlab_filters.bench_models import capped_model, load_model, split_model
+from meshlab_filters.bench.models import capped_model, load_model
+from meshlab_filters.bench.run import BenchOptions, BenchRun
 from meshmark.errors import MeshmarkError
 
+
 #: Default output folder: ``docs/results`` of the project.
-DEFAULT_OUT = Path(__file__).resolve().parents[1] / "docs" / "results"
-
-
-@dataclasses.dataclass
-class BenchOptions:
-    """Everything a bench run depends on (the command-line options)."""
-
-    quick: bool = False
-    models: list[str] | None = None
-    schemes: list[str] | None = None
-    attacks: list[str] | None = None
-    tables: list[str] | None = None
-    budget: float = 0.02
-    seed: int = 1
-    attack_seed: int = 0
-    out: Path = DEFAULT_OUT
-    cache: Path | None = None
-    workers: int = 2
-    figures: bool = True
-    fp_runs: int | None = None
-    sweep: bool = True
-    adaptive: bool | None = None  # None: add the adaptive column if the core supports it
-    report_only: bool = False  # write the tables from the cache, compute nothing
-
-
-@dataclasses.dataclass
-class BenchRun:
-    """What a run produced: specs, results, the calibrations, counts and timing."""
-
-    options: BenchOptions
-    version: str
-    schemes: list[str]
-    models: list[str]
-    rows: list[plan.Row]
-    calibrations: dict[tuple[str, str], dict[str, Any]]
-    cells: dict[Cell, dict[str, Any]]
-    row_cells: dict[tuple[plan.Row, str], Cell]
-    figure_cells: dict[str, list[Cell]]
-    computed: int
-    elapsed: float
-    adaptive_note: str
-    files: list[Path] = dataclasses.field(default_factory=list)
-
-
 def _schemes(opts: BenchOptions) -> tuple[list[str], str]:
     schemes = list(opts.schemes or (plan.QUICK_SCHEMES if opts.quick else plan.BENCH_SCHEMES))
     if ADAPTIVE in schemes:
@@ -125,7 +81,6 @@ def _figure_cells(model: str, schemes: list[str], strength: dict[tuple[str, str]
 
 def run_bench(opts: BenchOptions) -> BenchRun:
     """Run (or resume) the benchmark and write its tables and figures under ``opts.out``."""
-    from meshlab_filters import bench_report
 
     t0 = time.monotonic()
     import_core()
@@ -163,11 +118,5 @@ def run_bench(opts: BenchOptions) -> BenchRun:
     run = BenchRun(opts, version, schemes, models, rows, calibrations, results, row_cells,
                    figure_cells, n_cal + n_cells, 0.0, adaptive_note)
     run.elapsed = time.monotonic() - t0
-    run.files = bench_report.write_all(run)
+    run.files = report.write_all(run)
     return run
-
-
-def model_label(model: str) -> str:
-    """``camel@10000`` -> ``camel (10k faces)``."""
-    stem, faces = split_model(model)
-    return stem if faces is None else f"{stem} ({faces // 1000}k faces)"

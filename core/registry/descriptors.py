@@ -57,6 +57,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
+from ..errors import MeshError
+
 DESCRIPTOR_VERSION = 1
 """Bumped whenever the vector's layout or meaning changes (stored next to it in the registry)."""
 
@@ -117,7 +119,7 @@ def _clean(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ok &= (F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])
     F = F[ok]
     if len(F) and not np.all(np.isfinite(V[np.unique(F)])):
-        raise ValueError("mesh has non-finite coordinates on referenced vertices")
+        raise MeshError("mesh has non-finite coordinates on referenced vertices")
     return V, F
 
 
@@ -135,7 +137,7 @@ def cluster_surface(
     used = np.unique(F)
     total = float(area_v.sum())
     if total <= 0.0:
-        raise ValueError("mesh has zero surface area")
+        raise MeshError("mesh has zero surface area")
     cell = np.sqrt(total / target_nodes)
     X = V[used]
     q = np.floor((X - X.min(axis=0)) / cell).astype(np.int64)
@@ -220,7 +222,7 @@ def graph_descriptor(
 def _surface_graph(V: np.ndarray, F: np.ndarray, target_nodes: int):
     V, F = _clean(V, F)
     if len(F) == 0:
-        raise ValueError("mesh has no usable triangles")
+        raise MeshError("mesh has no usable triangles")
     return cluster_surface(V, F, target_nodes=target_nodes)
 
 
@@ -237,7 +239,7 @@ def shape_descriptor(
     V (m,3) float vertex positions (any unit), F (t,3) int faces. Returns a
     (DESCRIPTOR_LENGTH,) float32 vector (see :func:`graph_descriptor`). Invariant to
     similarity transforms and vertex/face order; deterministic for a seed.
-    Raises ``ValueError`` for a mesh without usable faces or with NaN coordinates.
+    Raises ``MeshError`` for a mesh without usable faces or with NaN coordinates.
     """
     P, w, E = _surface_graph(V, F, target_nodes)
     return graph_descriptor(P, w, E, seed=seed, n_sources=n_sources)
@@ -303,19 +305,19 @@ def _surface_samples(
 
 
 def alignment_residual(
-    V_s: np.ndarray,
-    F_s: np.ndarray,
     V_o: np.ndarray,
     F_o: np.ndarray,
     *,
+    V_suspect: np.ndarray,
+    F_suspect: np.ndarray,
     seed: int = 0,
     n_samples: int = RESIDUAL_SAMPLES,
 ) -> float:
     """How badly a suspect fits a candidate original after rigid registration (scale-free).
 
     The second identification stage (see module docstring, *Re-ranking*): the suspect
-    (V_s (n,3), F_s (u,3)) is aligned onto the original (V_o (m,3), F_o (t,3)) by
-    ``meshmark.registration.register_to`` (similarity only), then, in units of the
+    (V_suspect (n,3), F_suspect (u,3)) is aligned onto the original (V_o (m,3), F_o (t,3)) by
+    ``meshmark.alignment.registration.register_to`` (similarity only), then, in units of the
     original's area-weighted RMS radius,
 
     * ``a`` = mean point-to-plane distance from n_samples area-uniform suspect points to
@@ -329,16 +331,17 @@ def alignment_residual(
     than [1] times the original's area (a registration that shrinks the suspect into a
     small patch of a wrong original would otherwise fit well).
     """
-    from .errors import MeshmarkError
-    from .registration import register_to
+    from ..alignment.registration import register_to
+    from ..errors import MeshmarkError
 
-    V_s, F_s = _clean(V_s, F_s)
+    V_s, F_s = _clean(V_suspect, F_suspect)
     V_o, F_o = _clean(V_o, F_o)
     area_o = float(face_areas(V_o, F_o).sum())
     if len(F_s) == 0 or area_o <= 0.0:
         return float("inf")
     try:
-        X = register_to(V_s, F_s, V_o, F_o, allow_affine=False, seed=seed).V
+        X = register_to(V_o, F_o, V_suspect=V_s, F_suspect=F_s, allow_affine=False,
+                        seed=seed).V
     except MeshmarkError:
         return float("inf")
     ratio = float(face_areas(X, F_s).sum()) / area_o

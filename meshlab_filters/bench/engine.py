@@ -44,7 +44,7 @@ ADAPTIVE = "meshmark-adaptive"
 #: Label of the meshmark scheme without its tangential part (tangent = 0).
 NORMAL_ONLY = "meshmark-normal"
 #: Modules outside the core whose source changes the results.
-_EXTRA_SOURCES = ("attacks.py", "budget.py", "distance.py", "io.py", "bench_models.py")
+_EXTRA_SOURCES = ("attacks.py", "budget.py", "distance.py", "io.py", "bench/models.py")
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
@@ -114,21 +114,23 @@ def import_core() -> None:
     """Import every ``meshmark`` module now (the core imports some lazily)."""
     import meshmark
 
-    for info in pkgutil.iter_modules(meshmark.__path__):
-        importlib.import_module(f"meshmark.{info.name}")
+    for info in pkgutil.walk_packages(meshmark.__path__, "meshmark."):
+        importlib.import_module(info.name)
 
 
 def code_version() -> str:
-    """Hash of the sources that decide a result: ``meshmark`` (core/*.py), the MeshLab
+    """Hash of the sources that decide a result: ``meshmark`` (core/**/*.py), the MeshLab
     attacks, the budget search, distances, the loader, and :data:`CELL_FORMAT`."""
     import meshmark
 
-    files = sorted(Path(meshmark.__file__).parent.glob("*.py"))
-    here = Path(__file__).parent
-    files += [here / name for name in _EXTRA_SOURCES]
+    core = Path(meshmark.__file__).parent
+    side = Path(__file__).resolve().parents[1]
+    files = [(f.relative_to(core).as_posix(), f) for f in sorted(core.rglob("*.py"))
+             if "__pycache__" not in f.parts]
+    files += [(name, side / name) for name in _EXTRA_SOURCES]
     h = hashlib.sha256(f"cell-format-{CELL_FORMAT}".encode())
-    for f in files:
-        h.update(f.name.encode())
+    for name, f in files:
+        h.update(name.encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:16]
 
@@ -139,7 +141,7 @@ def adaptive_supported() -> bool:
 
     if "adaptive" not in inspect.signature(meshmark.embed).parameters:
         return False
-    from meshlab_filters.bench_models import load_model
+    from meshlab_filters.bench.models import load_model
 
     V, F = load_model("cow")
     try:
@@ -232,7 +234,7 @@ def scheme_options(label: str) -> dict[str, Any]:
 def embedding(label: str, model: str, embed_seed: int, strength: float):
     """(V_w, key) of a model for one scheme at a strength; memoised per process."""
     import meshmark
-    from meshlab_filters.bench_models import load_model
+    from meshlab_filters.bench.models import load_model
 
     V, F = load_model(model)
     return meshmark.embed(V, F, seed=embed_seed, strength=strength, **scheme_options(label))
@@ -253,10 +255,10 @@ def _init_worker() -> None:
 
 def run_calibration(c: Calibration) -> dict[str, Any]:
     """Calibrate one (scheme, model): strength at the budget, and the distortion."""
-    from meshlab_filters.bench_models import load_model
+    from meshlab_filters.bench.models import load_model
     from meshlab_filters.budget import embed_within_budget
-    from meshmark.metrics import diffusion_error, laplacian_error
-    from meshmark.msdm2 import msdm2
+    from meshmark.evaluation.metrics import diffusion_error, laplacian_error
+    from meshmark.evaluation.msdm2 import msdm2
 
     t0 = time.perf_counter()
     try:
@@ -279,7 +281,7 @@ def run_cell(cell: Cell) -> dict[str, Any]:
     """Attack and verify one cell; errors are reported in the result, not raised."""
     import meshmark
     from meshlab_filters.attacks import run_attack
-    from meshlab_filters.bench_models import load_model
+    from meshlab_filters.bench.models import load_model
 
     out: dict[str, Any] = {"version": _VERSION[0]}
     try:

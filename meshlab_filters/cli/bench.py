@@ -79,7 +79,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def handler(args: argparse.Namespace) -> int:
     """Run ``meshmark bench``; prints the written files and a one-line summary."""
-    from meshlab_filters.bench_suite import DEFAULT_OUT, BenchOptions, run_bench
+    from meshlab_filters.bench.run import DEFAULT_OUT, BenchOptions
+    from meshlab_filters.bench.suite import run_bench
 
     opts = BenchOptions(
         quick=args.quick, models=args.models, schemes=args.schemes, attacks=args.attacks,

@@ -21,7 +21,7 @@ from meshlab_filters.io import load_mesh
 from meshmark.errors import MeshmarkError
 
 #: Where the shared meshes live: ``<project root>/../shared/meshes``.
-MESHES_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
+MESHES_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
 
 #: The paper's model name -> our shared mesh stem (paper §4.3 uses these six).
 PAPER_MODELS: dict[str, str] = {

@@ -6,14 +6,12 @@ import csv
 import datetime as _dt
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-from meshlab_filters.bench_plan import TABLES, level_text
-
-if TYPE_CHECKING:
-    from meshlab_filters.bench_suite import BenchRun
+from meshlab_filters.bench.plan import TABLES, level_text
+from meshlab_filters.bench.run import BenchRun, fpfn_rates, model_label
 
 #: Thresholds at which false-positive / false-negative rates are tabulated.
 FPFN_THRESHOLDS = [0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
@@ -106,7 +104,6 @@ def _cell_text(rec: dict[str, Any] | None, with_ber: bool) -> str:
 
 def table_markdown(records: list[dict[str, Any]], table: str, schemes: list[str]) -> str:
     """One Markdown table per model for ``table``: rows = attack levels, columns = schemes."""
-    from meshlab_filters.bench_suite import model_label
 
     recs = [r for r in records if r["table"] == table]
     if not recs:
@@ -163,7 +160,6 @@ def summary_markdown(records: list[dict[str, Any]], schemes: list[str]) -> str:
 
 def distortion_markdown(records: list[dict[str, Any]]) -> str:
     """Strength and distortion of every embedding (MRMS, D, G, MSDM2)."""
-    from meshlab_filters.bench_suite import model_label
 
     header = ["model", "vertices", "scheme", "strength (× diag)", "MRMS %", "D", "G", "MSDM2",
               "embed s"]
@@ -174,24 +170,6 @@ def distortion_markdown(records: list[dict[str, Any]]) -> str:
                                         r["error"], "", "", "", ""]
             for r in records]
     return markdown_table(header, body)
-
-
-def fpfn_rates(run: BenchRun) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(true correlations, wrong-key correlations, unwatermarked correlations) of the
-    FP/FN runs."""
-    cells = run.figure_cells.get("fpfn", [])
-    true, wrong, none = [], [], []
-    for c in cells:
-        res = run.cells.get(c, {})
-        if "correlation" not in res:
-            continue
-        if c.mark == "true":
-            true.append(res["correlation"])
-            if "wrong_correlation" in res:
-                wrong.append(res["wrong_correlation"])
-        else:
-            none.append(res["correlation"])
-    return np.array(true), np.array(wrong), np.array(none)
 
 
 def fpfn_markdown(run: BenchRun) -> str:
@@ -282,7 +260,7 @@ def write_all(run: BenchRun) -> list[Path]:
                                        + distortion_markdown(cals))
     files.append(out / "distortion.md")
     if run.options.figures and run.figure_cells:
-        from meshlab_filters import bench_figures
+        from meshlab_filters.bench import figures  # matplotlib only when figures are drawn
 
-        files += bench_figures.write_figures(run, out)
+        files += figures.write_figures(run, out)
     return files

@@ -14,7 +14,7 @@ import argparse
 from pathlib import Path
 
 from meshlab_filters.attacks import ALL_ATTACKS, ATTACK_LEVELS, parse_level, run_attack
-from meshlab_filters.cli import parse_seed
+from meshlab_filters.cli.options import parse_seed
 from meshmark.errors import MeshmarkError
 
 

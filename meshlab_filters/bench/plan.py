@@ -1,7 +1,7 @@
 """What the benchmark runs: table rows (model × attack × level) and the figure cells.
 
 A :class:`Row` is one line of a results table, independent of the scheme; the engine
-turns each row into one :class:`~meshlab_filters.bench.Cell` per scheme once the
+turns each row into one :class:`~meshlab_filters.bench.engine.Cell` per scheme once the
 schemes' strengths are calibrated.
 """
 
@@ -11,7 +11,7 @@ import dataclasses
 from typing import Any
 
 from meshlab_filters.attacks import ALL_ATTACKS, ATTACK_LEVELS
-from meshlab_filters.bench_models import (
+from meshlab_filters.bench.models import (
     PAPER_LEVEL_FIXES,
     PAPER_TABLE2,
     PAPER_TABLE3,

@@ -4,7 +4,6 @@ threshold, robustness and distortion against the strength."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -13,10 +12,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import NullFormatter  # noqa: E402
 
-from meshlab_filters.bench_plan import level_text  # noqa: E402
-
-if TYPE_CHECKING:
-    from meshlab_filters.bench_suite import BenchRun
+from meshlab_filters.bench.plan import level_text  # noqa: E402
+from meshlab_filters.bench.run import BenchRun, fpfn_rates  # noqa: E402
 
 THRESHOLD = 0.8
 
@@ -54,7 +51,6 @@ def detector_response(run: BenchRun, path: Path) -> Path | None:
 
 def fpfn_curve(run: BenchRun, path: Path) -> Path | None:
     """Paper fig. 14: false-positive and false-negative rates against the threshold."""
-    from meshlab_filters.bench_report import fpfn_rates
 
     true, wrong, none = fpfn_rates(run)
     if not len(true):

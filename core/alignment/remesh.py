@@ -38,8 +38,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .errors import MeshError
-from .mesh import referenced_mask, unique_edges, vertex_normals
+from ..errors import MeshError
+from ..mesh import referenced_mask, unique_edges, vertex_normals
+from .pose import same_faces
 
 # Relative tolerance on barycentric coordinates, so that a line through a shared edge or
 # vertex of two triangles still counts as a hit (of either).
@@ -157,9 +158,9 @@ def _cast(
 def remesh_onto(
     V_original: np.ndarray,
     F_original: np.ndarray,
+    *,
     V_suspect: np.ndarray,
     F_suspect: np.ndarray,
-    *,
     normals: np.ndarray | None = None,
     max_distance: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -194,7 +195,7 @@ def remesh_onto(
     V_hat = Vo.copy()
     missing = np.zeros(m, dtype=bool)
 
-    if Vs.shape == Vo.shape and np.array_equal(Fs, Fo):
+    if same_faces(Fo, F_suspect=Fs, n_original=m, n_suspect=len(Vs)):
         V_hat[ref] = Vs[ref]
         return V_hat, missing
     if len(Fs) == 0:
@@ -248,7 +249,7 @@ MATCH_TOLERANCE = 0.25
 MIN_MATCHED = 0.9
 
 
-def match_vertices(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray,
+def match_vertices(V_original: np.ndarray, F_original: np.ndarray, *, V_suspect: np.ndarray,
                    F_suspect: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """Recover the vertex correspondence of a copy made of the original's own faces.
 

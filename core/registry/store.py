@@ -3,7 +3,7 @@
 Verification is private (it needs the original and its key), so an owner with many
 models keeps them here and lets :meth:`Registry.identify` find which original a suspect
 copy came from. Stdlib ``sqlite3`` + numpy only; meshes are never parsed here (the
-caller passes the descriptor, computed by :mod:`meshmark.descriptors`).
+caller passes the descriptor, computed by :mod:`meshmark.registry.descriptors`).
 
 Layout of a registry directory::
 
@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import MeshmarkError
+from ..errors import MeshmarkError
 
 DB_NAME = "registry.sqlite3"
 OBJECTS = "objects"
@@ -108,7 +108,7 @@ class Match:
     """One identification candidate: the entry and its descriptor distance (smaller = closer).
 
     ``residual`` is the second-stage alignment residual
-    (:func:`meshmark.descriptors.alignment_residual`) when the candidate was re-ranked,
+    (:func:`meshmark.registry.descriptors.alignment_residual`) when the candidate was re-ranked,
     else ``None``.
     """
 
@@ -437,7 +437,7 @@ class Registry:
         """The ``top`` entries closest to a suspect's descriptor, closest first.
 
         ``distance(query, database (N, L)) -> (N,)`` is the descriptor metric over the
-        stored flat float32 blobs (e.g. :func:`meshmark.descriptors.entry_distance` after
+        stored flat float32 blobs (e.g. :func:`meshmark.registry.descriptors.entry_distance` after
         a reshape to (N, R, D)). One query loads every descriptor; the comparison is
         vectorised. Errors of the metric (a shape mismatch) become :class:`RegistryError`.
         """

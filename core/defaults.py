@@ -1,0 +1,38 @@
+"""The one source of meshmark's defaults, read by the library and by every front end
+(command line, pymeshlab filters, Blender panels). Nothing else hard-codes these."""
+
+from __future__ import annotations
+
+#: Watermark length k (bits) when no message is given.
+DEFAULT_BITS = 32
+#: Vertices per METIS sub-mesh (SPEC §2 step 1).
+DEFAULT_PATCH_SIZE = 500
+#: Fraction of each sub-mesh's spectrum (lowest frequencies) that carries the mark.
+DEFAULT_BAND = 0.1
+#: The scheme used unless another is asked for; SCHEME_NAMES lists them all, in the
+#: order front ends show them (the default first).
+DEFAULT_SCHEME = "meshmark"
+SCHEME_NAMES = ("meshmark", "paper", "ohbuchi", "cayre")
+#: Relative strength (fraction of the bounding-box diagonal). Chosen so that the default
+#: embedding on the shared models lands near MRMS 0.02 % (see docs/BENCHMARKS.md).
+DEFAULT_STRENGTH = 0.00065
+#: Range the ``max_mrms`` strength search looks in (fractions of the diagonal).
+STRENGTH_RANGE = (1e-6, 0.05)
+# RMS of the ``meshmark`` scheme's tangential displacement relative to its normal one.
+# MRMS, the benchmark's distortion budget, hardly sees motion along the surface, and the
+# xyz schemes spend it: the paper's (1, 1, 1) offset is on average 2/3 tangential, √2
+# times its normal part, which is why they beat a purely normal mark under strong
+# Gaussian noise at equal MRMS (docs/RESULTS.md). √2 matches them. The tangential part is
+# read only when the suspect keeps the vertex correspondence (remeshing projects it out).
+DEFAULT_TANGENT = 2.0 ** 0.5
+#: The paper's bit-correlation threshold (SPEC §2; the paper's protocol).
+DEFAULT_THRESHOLD = 0.8
+#: Random watermarks in the detector response (the paper's figures).
+RESPONSE_COUNT = 499
+#: One line about each scheme, for the front ends' menus and help.
+SCHEME_DESCRIPTIONS = {
+    "meshmark": "Spread-spectrum scheme with attack compensation (recommended)",
+    "paper": "The 2009 paper's scheme: bits repeated over the low band",
+    "ohbuchi": "Baseline (Ohbuchi 2002): uncompressed spectrum, lowest five coefficients kept",
+    "cayre": "Baseline (Cayre 2003): like Ohbuchi, band starting at the lowest coefficient",
+}

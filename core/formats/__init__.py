@@ -1,0 +1,249 @@
+"""Mesh files: exact vertex records in, patched files out — one module per format behind a
+loader table (``FORMATS``), shared by every front end.
+
+Reading
+-------
+``load_mesh(path)`` returns a :class:`LoadedMesh` whose ``V`` rows are the file's vertex
+records, in file order, all of them (unreferenced vertices kept, no splitting at UV or
+normal seams), and whose ``F`` holds the faces, polygons fan-triangulated.
+
+* OBJ, OFF (ASCII) and PLY (ASCII, binary little/big endian, ``face`` and ``tristrips``
+  elements) are parsed here with numpy (``obj``, ``off``, ``ply``). pymeshlab 2025.7 reads
+  the 20 shared meshes with the right counts and exact float64 values, but it was
+  measured to fail silently on bad input, which meshmark must report: an OBJ vertex
+  ``v nan 0 0`` is dropped (the vertex count shrinks and every later index shifts), a
+  face with an out-of-range index is dropped, and an OBJ cut in half loads as a partial
+  mesh. Our own parser also knows where every vertex record sits in the file, which
+  ``save_mesh_like`` needs.
+* Formats the table lacks (STL, 3DS, COLLADA, ...) and variants a reader leaves aside
+  (binary OFF) go to the caller's ``fallback`` — pymeshlab on the MeshLab side
+  (``meshlab_filters.io``); without one they are refused with one line. **STL** stores
+  independent triangles; pymeshlab's importer unifies corners with identical
+  coordinates, giving the vertices in the order of their first appearance.
+* Truncation: PLY and OFF declare their element counts, so a short file is always caught.
+  OBJ has no counts; a cut is caught when it leaves a partial last face, face indices
+  beyond the vertices read, or disagrees with a "# Vertices: N" / "# Faces: M" header
+  comment (MeshLab writes these); a cut exactly at a line end of a comment-less OBJ's
+  face block cannot be told from a smaller mesh.
+* Not supported in OBJ: line continuations (a trailing backslash) inside ``v``/``f``
+  records. ``l``, ``p``, ``vt``, ``vn`` records are ignored for the computation (and kept
+  on writing).
+* ASCII PLY coordinates are written as float64 digits even when the header says
+  ``float``; meshmark reads them back exactly, other tools may round them to float32.
+
+Writing
+-------
+``save_mesh_like`` patches only the coordinate tokens (text) or x/y/z fields (binary PLY)
+of the original file, so polygons, UVs, normals, colours, groups and comments survive
+byte for byte. Text coordinates are written with ``repr`` (shortest string that
+round-trips the float64 exactly). Binary PLY keeps the stored dtype: a float32 file
+(igea.ply) stays float32, so the written positions are V_new rounded to float32
+(relative error <= 6e-8) - a watermark must be strong enough to survive that rounding.
+
+``save_mesh`` writes OBJ, OFF and PLY itself (exact float64, nothing but vertices and
+triangles) and every other format through the fallback.
+
+Every write goes through ``meshmark.files`` (temporary file in the target folder, fsync,
+rename; never over an existing file unless ``force``). ``mesh_writer`` and
+``mesh_writer_like`` return the writer itself, for commands that write several files
+all or nothing (``meshmark.files.FileSet``).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from ..errors import MeshError
+from ..files import FileSet, Writer
+from . import obj, off, ply
+from .common import (
+    BinaryPlyLayout,
+    LoadedMesh,
+    TextLayout,
+    Unsupported,
+    check_arrays,
+    check_mesh,
+    ext_of,
+    fail,
+    patch_text,
+)
+
+__all__ = [
+    "FORMATS",
+    "Fallback",
+    "LoadedMesh",
+    "NATIVE_FORMATS",
+    "load_mesh",
+    "mesh_writer",
+    "mesh_writer_like",
+    "save_mesh",
+    "save_mesh_like",
+]
+
+
+@dataclass(frozen=True)
+class Format:
+    """One entry of the loader table: parse a file's bytes, serialise (V, F)."""
+
+    read: Callable[[bytes, Path], LoadedMesh]
+    to_bytes: Callable[[np.ndarray, np.ndarray], bytes]
+
+
+#: The formats meshmark reads and writes itself (lower-case extension, no dot).
+FORMATS: dict[str, Format] = {
+    "obj": Format(obj.read, obj.to_bytes),
+    "off": Format(off.read, off.to_bytes),
+    "ply": Format(ply.read, ply.to_bytes),
+}
+NATIVE_FORMATS = tuple(FORMATS)
+
+
+class Fallback(Protocol):
+    """Reads and writes what the table lacks (``meshlab_filters.io.PYMESHLAB``)."""
+
+    def read(self, path: Path, ext: str) -> LoadedMesh: ...
+
+    def write(self, V: np.ndarray, F: np.ndarray, path: Path) -> None: ...
+
+
+def _no_fallback(path: Path, ext: str, verb: str) -> MeshError:
+    return MeshError(f"cannot {verb} {path}: unknown mesh format '.{ext}' (meshmark itself "
+                     f"handles {', '.join(NATIVE_FORMATS).upper()}; other formats need the "
+                     "MeshLab side, meshlab_filters.io)")
+
+
+def load_mesh(path: str | os.PathLike, *, fallback: Fallback | None = None) -> LoadedMesh:
+    """Read a triangle/polygon mesh file.
+
+    Args:
+        path: OBJ, OFF, PLY, or a format ``fallback`` reads.
+        fallback: reader/writer for the other formats (None: refuse them).
+
+    Returns:
+        LoadedMesh with V (m, 3) float64 = the file's vertex records in order (unreferenced
+        ones included) and F (t, 3) int64 triangles.
+
+    Raises:
+        MeshError: one line naming the file: missing, a directory, empty, unreadable or
+            truncated, unknown extension, non-finite coordinates, no faces, or face
+            indices out of range.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise fail(p, "file does not exist")
+    if p.is_dir():
+        raise fail(p, "it is a directory, not a file")
+    ext = ext_of(p)
+    if not ext:
+        raise fail(p, "no file extension, so the format is unknown")
+    try:
+        size = p.stat().st_size
+    except OSError as exc:
+        raise fail(p, exc.strerror or str(exc)) from None
+    if size == 0:
+        raise fail(p, "file is empty")
+    fmt = FORMATS.get(ext)
+    mesh = None
+    if fmt is not None:
+        try:
+            raw = p.read_bytes()
+        except OSError as exc:
+            raise fail(p, exc.strerror or str(exc)) from None
+        try:
+            mesh = fmt.read(raw, p)
+        except Unsupported:
+            mesh = None
+    if mesh is None:
+        if fallback is None:
+            raise _no_fallback(p, ext, "read")
+        mesh = fallback.read(p, ext)
+    check_mesh(mesh.V, mesh.F, p)
+    return mesh
+
+
+def mesh_writer(V: np.ndarray, F: np.ndarray, out_path: str | os.PathLike, *,
+                fallback: Fallback | None = None) -> Writer:
+    """The writer of a triangle mesh file; the format is ``out_path``'s extension.
+
+    V (m, 3) float and F (t, 3) int are checked now (MeshError), so a bad mesh fails
+    before anything is written. The writer writes exact float64 (``repr`` in OBJ/OFF,
+    binary float64 in PLY); formats outside the table go to ``fallback``.
+    """
+    p = Path(out_path)
+    V, F = check_arrays(V, F, p)
+    ext = ext_of(p)
+    if not ext:
+        raise MeshError(f"cannot write {p}: no file extension, so the format is unknown")
+    fmt = FORMATS.get(ext)
+    if fmt is not None:
+        data = fmt.to_bytes(V, F)
+        return lambda tmp: tmp.write_bytes(data)
+    if fallback is None:
+        raise _no_fallback(p, ext, "write")
+    return lambda tmp: fallback.write(V, F, tmp)
+
+
+def mesh_writer_like(loaded: LoadedMesh, V_new: np.ndarray, out_path: str | os.PathLike, *,
+                     fallback: Fallback | None = None) -> Writer:
+    """The writer of ``loaded`` with only its vertex positions replaced by ``V_new``.
+
+    Same format as the input (``out_path`` has the input's extension): the original bytes
+    are patched, so faces (quads stay quads), texture coordinates, normals, colours,
+    groups, comments and vertex order survive; text coordinates are written with
+    ``repr`` (exact float64 round trip), binary PLY keeps its field dtype (float32 files
+    round V_new to float32). Formats read through the fallback (STL, ...) and a different
+    output extension are written as by :func:`mesh_writer` from ``(V_new, loaded.F)``
+    (triangles only, other attributes dropped).
+
+    Raises MeshError now for a wrong shape or non-finite V_new (m, 3).
+    """
+    p = Path(out_path)
+    V_new = np.asarray(V_new, dtype=np.float64)
+    if V_new.shape != loaded.V.shape:
+        raise MeshError(f"cannot write {p}: {V_new.shape[0] if V_new.ndim else 0} new "
+                        f"positions given for a mesh of {loaded.V.shape[0]} vertices "
+                        f"(shape {V_new.shape}, expected {loaded.V.shape})")
+    if not np.isfinite(V_new).all():
+        raise MeshError(f"cannot write {p}: vertex coordinates contain NaN or inf")
+    if ext_of(p) != loaded.ext or not loaded.patchable:
+        return mesh_writer(V_new, loaded.F, p, fallback=fallback)
+    assert loaded.raw is not None
+    if isinstance(loaded.layout, TextLayout):
+        data = patch_text(loaded.raw, loaded.layout, V_new, p)
+    else:
+        assert isinstance(loaded.layout, BinaryPlyLayout)
+        data = ply.patch_binary(loaded.raw, loaded.layout, V_new, p)
+    return lambda tmp: tmp.write_bytes(data)
+
+
+def save_mesh(V: np.ndarray, F: np.ndarray, out_path: str | os.PathLike, *,
+              force: bool = False, fallback: Fallback | None = None) -> Path:
+    """Write a triangle mesh atomically (see :func:`mesh_writer`); its folder must exist.
+
+    Raises MeshError (bad arrays, unknown format) or FileError (missing folder, existing
+    target without ``force``). Nothing is written then.
+    """
+    writer = mesh_writer(V, F, out_path, fallback=fallback)
+    with FileSet(force=force) as files:
+        p = files.add(out_path, writer)
+        files.commit()
+    return p
+
+
+def save_mesh_like(loaded: LoadedMesh, V_new: np.ndarray, out_path: str | os.PathLike, *,
+                   force: bool = False, fallback: Fallback | None = None) -> Path:
+    """Write ``loaded`` with new positions atomically (see :func:`mesh_writer_like`).
+
+    Never over an existing file — the input file included — unless ``force``.
+    """
+    writer = mesh_writer_like(loaded, V_new, out_path, fallback=fallback)
+    with FileSet(force=force, protect=[loaded.path]) as files:
+        p = files.add(out_path, writer)
+        files.commit()
+    return p
