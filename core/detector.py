@@ -1,14 +1,20 @@
-"""The detector: Pearson correlation of the extracted bits with the key's watermark.
+"""The detector: the calibrated false-alarm verdict, and the paper's bit correlation.
 
-SPEC §2: present when corr(Ŵ, W) ≥ threshold (0.8 by default); where either vector is
-constant the correlation is undefined and counts as 0. Beside the verdict it reports the
-bit errors, the detector response (correlation with 499 other random watermarks, as in
-the paper's figures) and the exact probability that a random k-bit watermark reaches the
-observed correlation (binomial law).
+SPEC §3 "The verdict" (the default): a soft, chip-level statistic T of the slot readings
+against the key's ±1 signs, and ``false_alarm_bound`` — a bound on P(T ≥ t) that holds by
+construction under the null (suspect not marked with this key); present ⇔ bound ≤
+``max_false_positive`` (``DEFAULT_MAX_FALSE_POSITIVE``).
+
+SPEC §2 (the paper's protocol, kept for the paper's tables): present when corr(Ŵ, W) ≥
+threshold (0.8 by default); where either vector is constant the correlation is undefined
+and counts as 0. Beside the verdict it reports the bit errors, the detector response
+(correlation with 499 other random watermarks, as in the paper's figures) and the exact
+probability that a random k-bit watermark reaches the observed correlation (binomial law).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,6 +23,8 @@ from scipy.stats import binom
 from .keyed import keyed_signs
 
 DEFAULT_THRESHOLD = 0.8
+# The calibrated verdict's limit on the false-alarm probability (SPEC §3).
+DEFAULT_MAX_FALSE_POSITIVE = 1e-6
 RESPONSE_COUNT = 499
 
 
@@ -101,3 +109,51 @@ def detect(extracted: np.ndarray, watermark: np.ndarray, *, threshold: float = D
         extracted=extracted,
         responses=detector_response(extracted, seed),
     )
+
+
+# --------------------------------------------------------------------- calibrated verdict
+
+
+def chip_statistic(signs: np.ndarray, amplitudes: np.ndarray) -> float:
+    """T = Σ_u c_u a_u / sqrt(Σ_u a_u²) over the key's independent sign units u.
+
+    signs: (n,) ±1, the key's sign of each unit (a slot's chip × its bit, or a bit where
+    a scheme has no chips). amplitudes: (n,) float, the unit's reading a_u (any units:
+    T is scale-invariant). T = 0 when every amplitude is 0 (nothing was read).
+    Under the null the signs are i.i.d. Rademacher independent of a, so T ≤ sqrt(n) and
+    ``false_alarm_bound`` applies.
+    """
+    c = np.asarray(signs, dtype=np.float64)
+    a = np.asarray(amplitudes, dtype=np.float64)
+    a = np.where(np.isfinite(a), a, 0.0)
+    top = float(np.abs(a).max()) if len(a) else 0.0
+    if top <= 0.0:
+        return 0.0
+    a = a / top  # sums of squares of tiny or huge readings neither underflow nor overflow
+    return float((c @ a) / np.sqrt(a @ a))
+
+
+_LN10 = math.log(10.0)
+
+
+def false_alarm_bound(statistic: float) -> tuple[float, float]:
+    """(P, log10 P): Hoeffding's bound P(T ≥ t) ≤ exp(−t²/2) for t > 0, else 1.
+
+    Exact for any fixed amplitudes a: Σ c_u a_u with c i.i.d. Rademacher is sub-Gaussian
+    with variance proxy Σ a_u², so P(Σ c a ≥ t ‖a‖) ≤ exp(−t²/2). Computed in log space:
+    log10 P stays finite where P itself underflows (t > 38.6 gives P = 0.0 as a float).
+    """
+    t = float(statistic)
+    if not (t > 0.0) or not math.isfinite(t):
+        # t ≤ 0 (or no reading at all) is no evidence; +inf cannot come out of
+        # chip_statistic, whose |T| ≤ sqrt(n)
+        return 1.0, 0.0
+    log_p = -0.5 * t * t
+    return math.exp(log_p), log_p / _LN10
+
+
+def decision_rule(max_false_positive: float | None, threshold: float | None) -> str:
+    """The rule a verdict was made by, as shown to the user and written in the JSON."""
+    if threshold is not None:
+        return f"correlation ≥ {float(threshold):g}"
+    return f"false-alarm ≤ {float(max_false_positive):g}"

@@ -20,7 +20,14 @@ import numpy as np
 
 from . import __version__
 from .compensation import compensated_field, host_filters, is_untouched
-from .detector import DEFAULT_THRESHOLD, detect
+from .detector import (
+    DEFAULT_MAX_FALSE_POSITIVE,
+    DEFAULT_THRESHOLD,
+    chip_statistic,
+    decision_rule,
+    detect,
+    false_alarm_bound,
+)
 from .errors import KeyMismatchError, MeshmarkError, PayloadError
 from .key import Key
 from .keyed import keyed_signs, keyed_uniform
@@ -270,7 +277,20 @@ def check_original(V: np.ndarray, F: np.ndarray, key: Key) -> None:
 
 @dataclass
 class VerifyResult:
-    """Outcome of ``verify``; ``to_dict()`` gives the JSON of ``meshmark verify --json``."""
+    """Outcome of ``verify``; ``to_dict()`` gives the JSON of ``meshmark verify --json``.
+
+    present: the verdict, by ``decision_rule``: the calibrated one (false-alarm
+    probability ≤ max_false_positive, the default) or the paper's (correlation ≥
+    threshold, when ``verify`` was given a threshold).
+    statistic: T, the chip-level statistic of the soft slot readings (dimensionless;
+    ≤ sqrt(sign_units)); false_alarm_probability: its bound exp(−T²/2) under the null
+    (1.0 where T ≤ 0, or where the key has no keyed signs to bound it by);
+    log10_false_alarm: log10 of that bound, finite where the float underflows to 0.0.
+    threshold: the paper rule's correlation threshold (``DEFAULT_THRESHOLD`` when none was
+    given: reported for the paper's tables, not the rule unless decision_rule says so).
+    message_crc_ok: the key carries a message and its decode passed the CRC (None: no
+    message in the key).
+    """
 
     present: bool
     correlation: float
@@ -284,6 +304,13 @@ class VerifyResult:
     missing_fraction: float
     scheme: str
     registration: dict[str, Any] = field(default_factory=dict)
+    statistic: float = 0.0
+    false_alarm_probability: float = 1.0
+    log10_false_alarm: float = 0.0
+    decision_rule: str = ""
+    message_crc_ok: bool | None = None
+    max_false_positive: float = DEFAULT_MAX_FALSE_POSITIVE
+    sign_units: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         r = self.responses
@@ -295,6 +322,13 @@ class VerifyResult:
             "bit_errors": int(self.bit_errors),
             "false_positive_probability": float(self.false_positive_probability),
             "message": self.message,
+            "message_crc_ok": None if self.message_crc_ok is None else bool(self.message_crc_ok),
+            "statistic": float(self.statistic),
+            "false_alarm_probability": float(self.false_alarm_probability),
+            "log10_false_alarm": float(self.log10_false_alarm),
+            "decision_rule": self.decision_rule,
+            "max_false_positive": float(self.max_false_positive),
+            "sign_units": int(self.sign_units),
             "scheme": self.scheme,
             "missing_fraction": float(self.missing_fraction),
             "response_max": float(r.max()) if len(r) else 0.0,
@@ -304,14 +338,31 @@ class VerifyResult:
         }
 
 
+def check_max_false_positive(value: Any) -> float:
+    """``value`` as a float in (0, 1), else MeshmarkError with the range in the message."""
+    try:
+        p = float(value)
+    except (TypeError, ValueError):
+        raise MeshmarkError(f"max_false_positive must be a number in (0, 1), got {value!r}"
+                            ) from None
+    if not (0.0 < p < 1.0):
+        raise MeshmarkError(f"max_false_positive must be in (0, 1), got {value!r}")
+    return p
+
+
 def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray,
-           F_suspect: np.ndarray, key: Key, *, threshold: float = DEFAULT_THRESHOLD,
+           F_suspect: np.ndarray, key: Key, *, threshold: float | None = None,
+           max_false_positive: float = DEFAULT_MAX_FALSE_POSITIVE,
            progress: Progress | None = None) -> VerifyResult:
     """Is the key's watermark in the suspect mesh? (private: needs the original).
 
     The suspect may have any connectivity, pose and scale: it is registered onto the
     original and resampled on the original's vertices first (``align_suspect``).
+    Verdict (SPEC §3): present ⇔ the false-alarm bound of the chip-level statistic is
+    ≤ ``max_false_positive`` (in (0, 1); default 1e-6). An explicit ``threshold`` selects
+    the paper's protocol instead: present ⇔ bit correlation ≥ threshold.
     """
+    max_fp = check_max_false_positive(max_false_positive)
     V0, F0 = validate_mesh(V_original, F_original)
     Vs, Fs = validate_mesh(V_suspect, F_suspect)
     check_original(V0, F0, key)
@@ -327,22 +378,45 @@ def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray
     V_hat, missing, reg_info = align_suspect(V0, F0, Vs, Fs)
     # normal-ray remeshing places vertices on the original's normal lines: nothing
     # tangential survives it, so the tangential channel is read only with a correspondence
-    soft = extract_soft(sch, key, V0, F0, V_hat, missing, frame,
-                        tangential=reg_info.get("method") != "icp+remesh")
-    det = detect(np.where(soft >= 0, 1, -1), key.watermark, threshold=threshold, seed=key.seed)
-    message = None
+    readings = slot_readings(sch, key, V0, F0, V_hat, missing, frame,
+                             tangential=reg_info.get("method") != "icp+remesh")
+    layout = slot_layout(sch, [b.B.shape[1] for b in frame.bases], key.bits, key.seed)
+    soft = despread(readings, layout, key.bits)
+    det = detect(np.where(soft >= 0, 1, -1), key.watermark,
+                 threshold=DEFAULT_THRESHOLD if threshold is None else threshold,
+                 seed=key.seed)
+    signs, amps = sign_units(sch, layout, key.watermark, slot_amplitudes(readings))
+    T = chip_statistic(signs, amps)
+    bounded = signs_are_keyed(sch, key)
+    p_fa, log10_fa = false_alarm_bound(T) if bounded else (1.0, 0.0)
+    rule = decision_rule(max_fp, threshold)
+    if threshold is None and not bounded:
+        # the paper scheme has no chips, and a message's bits are a code word: nothing in
+        # the key is random, so no false-alarm bound exists; keep the paper's rule
+        rule = (decision_rule(None, DEFAULT_THRESHOLD) + f" (scheme {sch.name!r} with a "
+                "message: no keyed signs, no false-alarm bound)")
+        present = det.present
+    elif threshold is None:
+        present = log10_fa <= np.log10(max_fp)  # in log space: P may underflow to 0.0
+    else:
+        present = det.present
+    message, crc_ok = None, None
     if key.message is not None and key.ecc is not None:
         from .payload import decode_message
 
+        # decode_message returns None exactly when the CRC (or the UTF-8) check fails
         message = decode_message(soft, key.ecc)
+        crc_ok = message is not None
     used = referenced_mask(F0, len(V0))
     return VerifyResult(
-        present=det.present, correlation=det.correlation, threshold=det.threshold,
+        present=bool(present), correlation=det.correlation, threshold=det.threshold,
         bits=key.bits, bit_errors=det.bit_errors,
         false_positive_probability=det.false_positive_probability, message=message,
         extracted=det.extracted, responses=det.responses,
         missing_fraction=float(missing[used].mean()) if used.any() else 0.0,
-        scheme=sch.name, registration=reg_info,
+        scheme=sch.name, registration=reg_info, statistic=T,
+        false_alarm_probability=p_fa, log10_false_alarm=log10_fa, decision_rule=rule,
+        message_crc_ok=crc_ok, max_false_positive=max_fp, sign_units=int(len(signs)),
     )
 
 
@@ -404,14 +478,38 @@ class Channel:
     weight: np.ndarray | None = None  # (m,) w of ``partial_projection``; None = 1
 
 
-def extract_soft(sch: Scheme, key: Key, V0: np.ndarray, F0: np.ndarray, V_hat: np.ndarray,
-                 missing: np.ndarray, frame: SpectralFrame, tangential: bool = False
-                 ) -> np.ndarray:
-    """(k,) soft bit estimates: per bit, the mean despread band response (units of α).
+@dataclass
+class SlotReadings:
+    """The band readings of every slot of one channel, before despreading.
+
+    Nothing here depends on the key's chips, slot permutation or bits (the calibrated
+    verdict needs that: see ``sign_units``). S = total band slots, in ``SlotLayout`` order.
+
+    value: (S,) r_s, band coefficient / amplitude — units of α × gain, so a clean copy
+        reads r_s = chip_s · W[bit_s]; 0 where the slot has no vote.
+    vote: (S,) vote weight of the slot (1, or its sub-mesh's mean channel weight w̄_p);
+        0 = no vote (sub-mesh mostly missing).
+    amplitude: (S,) the mark's amplitude in the coefficient, α_p × gain (mesh units).
+    var: noise variance per row of the band-fit residual (mesh units²); inf = no residual.
+    gain: the channel's gain (units of α).
+    """
+
+    value: np.ndarray
+    vote: np.ndarray
+    amplitude: np.ndarray
+    var: float
+    gain: float
+
+
+def slot_readings(sch: Scheme, key: Key, V0: np.ndarray, F0: np.ndarray, V_hat: np.ndarray,
+                  missing: np.ndarray, frame: SpectralFrame, tangential: bool = False
+                  ) -> list[SlotReadings]:
+    """Per-channel slot readings of the suspect V_hat (m, 3) aligned on the original.
 
     tangential: the suspect's vertices correspond to the original's (no remeshing), so a
-    ``meshmark`` key's tangential channel is read too and combined with the normal one,
-    each weighted by its inverse noise variance.
+    ``meshmark`` key's tangential channel is read too (second entry).
+    The key enters through its partition (``frame``), α, adaptive factors and tangent
+    axis only — never through its chips, permutation or bits.
     """
     direction = _direction(sch, frame.normals)
     bases = [b.B for b in frame.bases]
@@ -433,31 +531,123 @@ def extract_soft(sch: Scheme, key: Key, V0: np.ndarray, F0: np.ndarray, V_hat: n
     else:
         # the paper: w = Bᵀ(V̂ − V)/α averaged over x, y and z
         channels = [Channel(((V_hat - V0) * direction).sum(axis=1) / 3.0, missing)]
-    layout = slot_layout(sch, [b.B.shape[1] for b in frame.bases], key.bits, key.seed)
-    readings = [_read_channel(sch, key, frame, layout, ch) for ch in channels]
-    if len(readings) == 1:
-        return readings[0][0]
-    # inverse-variance combination: y_c = x + e_c with var(e_c) ∝ σ_c² / (gain² w̄_c)
-    precision = np.array([factor / max(var, 1e-300) for _, var, factor in readings])
+    return [_read_channel(sch, key, frame, ch) for ch in channels]
+
+
+def despread(readings: list[SlotReadings], layout: SlotLayout, k: int) -> np.ndarray:
+    """(k,) soft bit estimates: per bit, the mean despread slot reading (units of α).
+
+    Two channels are combined with their inverse noise variances: y_c = x + e_c with
+    var(e_c) ∝ σ_c² / (gain² w̄_c).
+    """
+    ok = layout.bit >= 0
+    per_channel = []
+    for rd in readings:
+        used = ok & (rd.vote > 0)
+        b = layout.bit[used]
+        total = np.bincount(b, weights=rd.vote[used] * layout.chip[used] * rd.value[used],
+                            minlength=k)
+        votes = np.bincount(b, weights=rd.vote[used], minlength=k)
+        soft = np.divide(total, votes, out=np.zeros(k), where=votes > 0)
+        n_votes = int(used.sum())
+        factor = rd.gain ** 2 * (float(votes.sum()) / n_votes if n_votes else 0.0)
+        per_channel.append((soft, rd.var, factor))
+    if len(per_channel) == 1:
+        return per_channel[0][0]
+    precision = np.array([factor / max(var, 1e-300) for _, var, factor in per_channel])
     if not np.all(np.isfinite(precision)) or precision.sum() <= 0:
-        return readings[0][0]
-    return sum(p * y for p, (y, _, _) in zip(precision, readings, strict=True)) / precision.sum()
+        return per_channel[0][0]
+    return sum(p * y for p, (y, _, _) in zip(precision, per_channel, strict=True)) / precision.sum()
 
 
-def _read_channel(sch: Scheme, key: Key, frame: SpectralFrame, layout: SlotLayout,
-                  ch: Channel) -> tuple[np.ndarray, float, float]:
-    """Soft bits (k,) of one channel, its noise variance per row, and its gain factor.
+def extract_soft(sch: Scheme, key: Key, V0: np.ndarray, F0: np.ndarray, V_hat: np.ndarray,
+                 missing: np.ndarray, frame: SpectralFrame, tangential: bool = False
+                 ) -> np.ndarray:
+    """(k,) soft bit estimates: per bit, the mean despread band response (units of α).
+
+    tangential: the suspect's vertices correspond to the original's (no remeshing), so a
+    ``meshmark`` key's tangential channel is read too and combined with the normal one,
+    each weighted by its inverse noise variance.
+    """
+    readings = slot_readings(sch, key, V0, F0, V_hat, missing, frame, tangential)
+    layout = slot_layout(sch, [b.B.shape[1] for b in frame.bases], key.bits, key.seed)
+    return despread(readings, layout, key.bits)
+
+
+def slot_amplitudes(readings: list[SlotReadings]) -> np.ndarray:
+    """(S,) a_s = Σ_c ρ_cs r_cs: each slot's readings over the channels, precision-weighted.
+
+    ρ_cs = vote_cs × amplitude_cs² / var_c, the inverse noise variance of r_cs (the noise
+    of a band coefficient is σ_c² / vote in mesh units, and r = coefficient / amplitude).
+    Both channels read the same slot with the same chip, so they are summed per slot
+    *before* the statistic is normalised: counting them as separate Rademacher terms
+    would understate the statistic's variance and break the bound. Computed in log
+    space and normalised to max ρ = 1, since var may be ~0 (an untouched copy).
+    """
+    S = len(readings[0].value)
+    var = [rd.var for rd in readings]
+    if not any(np.isfinite(v) for v in var):
+        # no residual anywhere to estimate the noise from (a full-spectrum band, as in
+        # ``cayre``, leaves none): weigh by vote and amplitude only
+        var = [1.0] * len(readings)
+    logs = []
+    for rd, v in zip(readings, var, strict=True):
+        voted = (rd.vote > 0) & (rd.amplitude > 0)
+        lg = np.full(S, -np.inf)
+        if np.isfinite(v):  # a channel without a noise estimate next to one with: no weight
+            lg[voted] = (np.log(rd.vote[voted]) + 2.0 * np.log(rd.amplitude[voted])
+                         - np.log(max(v, 1e-300)))
+        logs.append(lg)
+    top = max((float(lg.max()) for lg in logs), default=-np.inf)
+    a = np.zeros(S)
+    if not np.isfinite(top):
+        return a
+    for rd, lg in zip(readings, logs, strict=True):
+        a += np.exp(lg - top) * rd.value
+    return a
+
+
+def sign_units(sch: Scheme, layout: SlotLayout, watermark: np.ndarray, amplitudes: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The key's independent ±1 signs and their readings: ((n,) c_u, (n,) a_u).
+
+    Spread schemes: one unit per used slot, c_s = chip_s · W[bit_s]. The chips are i.i.d.
+    keyed ±1 per slot (``slot_layout``: SHA-256 stream "chips", independent of the
+    "slots" permutation and of W), so given the slot→bit map and W — even a message's
+    code word — the c_s are i.i.d. Rademacher. The paper scheme has no chips: the slots
+    of a bit share its sign, so the units are the bits, a_i = Σ_{s: bit s = i} a_s; they
+    are Rademacher only when W is the keyed random watermark (``signs_are_keyed``).
+    """
+    ok = layout.bit >= 0
+    W = np.asarray(watermark, dtype=np.float64)
+    if sch.spread:
+        return layout.chip[ok] * W[layout.bit[ok]], amplitudes[ok]
+    A = np.bincount(layout.bit[ok], weights=layout.chip[ok] * amplitudes[ok],
+                    minlength=len(W))
+    return W, A
+
+
+def signs_are_keyed(sch: Scheme, key: Key) -> bool:
+    """Are the key's sign units i.i.d. Rademacher (so that ``false_alarm_bound`` holds)?"""
+    if sch.spread:
+        return True
+    return bool(np.array_equal(np.asarray(key.watermark),
+                               keyed_signs(key.seed, "watermark", key.bits)))
+
+
+def _read_channel(sch: Scheme, key: Key, frame: SpectralFrame, ch: Channel) -> SlotReadings:
+    """Slot readings of one channel, and its noise variance per row.
 
     The noise variance is that of the residual left after fitting the band (weighted
     for a weighted channel), per degree of freedom. In a weighted channel a sub-mesh's
-    slots vote with its mean weight w̄_p, since their noise variance goes as 1 / w̄_p;
-    the gain factor gain² × (mean vote weight) then scales the channel's precision.
+    slots vote with its mean weight w̄_p, since their noise variance goes as 1 / w̄_p.
     """
-    k = key.bits
-    total = np.zeros(k)
-    votes = np.zeros(k)
-    sq, dof, n_votes = 0.0, 0, 0
+    S = sum(b.B.shape[1] for b in frame.bases)
+    value, vote, amplitude = np.zeros(S), np.zeros(S), np.zeros(S)
+    sq, dof, start = 0.0, 0, 0
     for p, (verts, basis) in enumerate(zip(frame.vertices, frame.bases, strict=True)):
+        slots = slice(start, start + basis.B.shape[1])
+        start += basis.B.shape[1]
         known = ~ch.missing[verts]
         if sch.compensate and known.mean() < 1.0 - MAX_MISSING_FRACTION:
             continue
@@ -472,13 +662,8 @@ def _read_channel(sch: Scheme, key: Key, frame: SpectralFrame, layout: SlotLayou
         e = s - (B @ x if w is None else w * (B @ x))
         sq += float((e ** 2).sum() if w is None else (e ** 2 / w).sum())
         dof += max(len(s) - len(x), 0)
-        vote = 1.0 if w is None else float(w.mean())
-        y = x / (a * ch.gain)
-        bit, chip = layout.patch(p)
-        ok = bit >= 0
-        np.add.at(total, bit[ok], vote * chip[ok] * y[ok])
-        np.add.at(votes, bit[ok], vote)
-        n_votes += int(ok.sum())
-    soft = np.divide(total, votes, out=np.zeros(k), where=votes > 0)
+        value[slots] = x / (a * ch.gain)
+        vote[slots] = 1.0 if w is None else float(w.mean())
+        amplitude[slots] = a * ch.gain
     var = sq / dof if dof > 0 else np.inf
-    return soft, var, ch.gain ** 2 * (float(votes.sum()) / n_votes if n_votes else 0.0)
+    return SlotReadings(value, vote, amplitude, var, ch.gain)
