@@ -197,10 +197,13 @@ def find_original(suspect: bpy.types.Object | None, key_file: str, *,
 
 def verify_object(suspect: bpy.types.Object, *, key_path: str = "",
                   original_object: bpy.types.Object | None = None,
-                  original_path: str = "", threshold: float = DEFAULTS.DEFAULT_THRESHOLD,
+                  original_path: str = "", threshold: float | None = None,
+                  max_false_positive: float = DEFAULTS.DEFAULT_MAX_FALSE_POSITIVE,
                   progress: Progress | None = None) -> Any:
     """Check whether ``suspect`` carries the watermark of ``key_path``.
 
+    Present when the false-alarm probability is at most ``max_false_positive``; with a
+    ``threshold``, by the paper's rule (bit correlation at least ``threshold``).
     Returns the core's ``meshmark.VerifyResult`` (``present``, ``correlation``,
     ``bit_errors``, ``false_positive_probability``, ``message``, ...). An empty
     ``key_path`` falls back to the key recorded on the suspect at embedding.
@@ -216,4 +219,6 @@ def verify_object(suspect: bpy.types.Object, *, key_path: str = "",
                                 original_path=original_path)
     V_s, F_s = meshdata.object_to_arrays(suspect, "suspect object")
     key = core.Key.load(key_file)
-    return core.verify(V_o, F_o, V_s, F_s, key, threshold=float(threshold), progress=progress)
+    return core.verify(V_o, F_o, V_s, F_s, key,
+                       threshold=None if threshold is None else float(threshold),
+                       max_false_positive=float(max_false_positive), progress=progress)

@@ -25,8 +25,12 @@ STRENGTH_RANGE = (1e-6, 0.05)
 # Gaussian noise at equal MRMS (docs/RESULTS.md). √2 matches them. The tangential part is
 # read only when the suspect keeps the vertex correspondence (remeshing projects it out).
 DEFAULT_TANGENT = 2.0 ** 0.5
-#: The paper's bit-correlation threshold (SPEC §2; the paper's protocol).
+#: The paper's bit-correlation threshold (SPEC §2; the paper's protocol, used when a
+#: threshold is asked for explicitly).
 DEFAULT_THRESHOLD = 0.8
+#: The calibrated verdict's limit on the false-alarm probability (SPEC §3): present ⇔ the
+#: probability that a mesh not carrying this key's mark scores as high is at most this.
+DEFAULT_MAX_FALSE_POSITIVE = 1e-6
 #: Random watermarks in the detector response (the paper's figures).
 RESPONSE_COUNT = 499
 #: One line about each scheme, for the front ends' menus and help.

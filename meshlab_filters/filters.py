@@ -169,16 +169,22 @@ def embed_watermark(ms: pymeshlab.MeshSet, *, key_path: str | os.PathLike, seed:
 
 
 def verify_watermark(ms: pymeshlab.MeshSet, *, original_id: int, suspect_id: int,
-                     key_path: str | os.PathLike,
-                     threshold: float = defaults.DEFAULT_THRESHOLD) -> dict[str, Any]:
+                     key_path: str | os.PathLike, threshold: float | None = None,
+                     max_false_positive: float = defaults.DEFAULT_MAX_FALSE_POSITIVE
+                     ) -> dict[str, Any]:
     """Is the key's watermark in layer ``suspect_id``, given the original in ``original_id``?
 
     The suspect may have been attacked (any connectivity, pose, scale); the core
     registers and resamples it onto the original. Layers are not modified.
 
+    The verdict: present when the false-alarm probability is at most
+    ``max_false_positive`` (default 1e-6); with ``threshold`` the paper's rule instead
+    (bit correlation at least ``threshold``).
+
     Returns:
-        ``meshmark.VerifyResult.to_dict()``: ``present``, ``correlation``, ``threshold``,
-        ``bits``, ``bit_errors``, ``false_positive_probability``, ``message``, ...
+        ``meshmark.VerifyResult.to_dict()``: ``present``, ``false_alarm_probability``,
+        ``statistic``, ``decision_rule``, ``correlation``, ``threshold``, ``bits``,
+        ``bit_errors``, ``false_positive_probability``, ``message``, ...
 
     Raises:
         MeshError: no such layer; KeyFormatError: missing or corrupt key;
@@ -187,5 +193,6 @@ def verify_watermark(ms: pymeshlab.MeshSet, *, original_id: int, suspect_id: int
     key = meshmark.Key.load(Path(key_path))  # KeyFormatError if missing or corrupt
     V0, F0 = mesh_to_arrays(_layer(ms, original_id, "original_id"))
     Vs, Fs = mesh_to_arrays(_layer(ms, suspect_id, "suspect_id"))
-    result = meshmark.verify(V0, F0, Vs, Fs, key, threshold=threshold)
+    result = meshmark.verify(V0, F0, Vs, Fs, key, threshold=threshold,
+                             max_false_positive=max_false_positive)
     return result.to_dict()

@@ -15,32 +15,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from meshlab_filters.cli.options import positive
+
+_COUNT = positive(int, zero=True)  # an integer >= 0
+
 
 def _names(value: str) -> list[str]:
     names = [v.strip() for v in value.split(",") if v.strip()]
     if not names:
         raise argparse.ArgumentTypeError("expected a comma-separated list of names")
     return names
-
-
-def _positive_float(value: str) -> float:
-    try:
-        x = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {value!r}") from None
-    if not x > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {value!r}")
-    return x
-
-
-def _count(value: str) -> int:
-    try:
-        n = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {value!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value!r}")
-    return n
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -59,13 +43,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--attacks", type=_names, default=None, help="only these attacks")
     p.add_argument("--tables", type=_names, default=None,
                    help="only these tables: standard,table2,noise,table4,table5")
-    p.add_argument("--budget", type=_positive_float, default=0.02,
+    p.add_argument("--budget", type=positive(float), default=0.02,
                    help="MRMS budget, %% of the bounding-box diagonal (default 0.02)")
-    p.add_argument("--seed", type=_count, default=1, help="embedding seed (default 1)")
+    p.add_argument("--seed", type=_COUNT, default=1, help="embedding seed (default 1)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default docs/results)")
     p.add_argument("--cache", type=Path, default=None, help="cache folder (default OUT/.cache)")
-    p.add_argument("--workers", type=_count, default=2, help="worker processes (default 2)")
-    p.add_argument("--fp-runs", type=_count, default=None,
+    p.add_argument("--workers", type=_COUNT, default=2, help="worker processes (default 2)")
+    p.add_argument("--fp-runs", type=_COUNT, default=None,
                    help="noise runs for the FP/FN-against-threshold figure "
                         "(default 500, --quick 20)")
     p.add_argument("--no-figures", action="store_true", help="no figure cells, no PNG")

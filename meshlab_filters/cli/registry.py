@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 import meshmark
+from meshmark import defaults
 from meshmark.errors import KeyFormatError, KeyMismatchError, MeshmarkError
 from meshmark.registry import Entry, Match, Registry
 from meshmark.registry.descriptors import DESCRIPTOR_VERSION, augmented_descriptors
@@ -90,7 +91,9 @@ def identify(suspect_path: str | os.PathLike, registry_dir: str | os.PathLike | 
 
 def identify_and_verify(suspect_path: str | os.PathLike,
                         registry_dir: str | os.PathLike | None = None, *,
-                        threshold: float = 0.8, top: int = 5
+                        threshold: float | None = None,
+                        max_false_positive: float = defaults.DEFAULT_MAX_FALSE_POSITIVE,
+                        top: int = 5
                         ) -> tuple[dict[str, Any] | None, Any, list[dict[str, Any]]]:
     """Identify the suspect's original, then verify the candidates in order
     (:func:`meshmark.registry.identify.verify_candidates`).
@@ -103,7 +106,8 @@ def identify_and_verify(suspect_path: str | os.PathLike,
     V_s, F_s = _load(suspect_path)
 
     def verify(V_o, F_o, V, F, key):
-        return meshmark.verify(V_o, F_o, V, F, key, threshold=threshold)
+        return meshmark.verify(V_o, F_o, V, F, key, threshold=threshold,
+                               max_false_positive=max_false_positive)
 
     with Registry(registry_dir) as reg:
         match, result, attempts = verify_candidates(V_s, F_s, reg, load=_load, verify=verify,
