@@ -10,13 +10,20 @@ and ``venus-original.off`` of the shared meshes are one scan, the latter ×10 an
 decimated), nor a model from a similar-looking one after a strong attack; the
 registration can.
 
+:func:`verify_candidates` then verifies every *candidate* — each entry within
+:data:`RERANK_RATIO` of the best descriptor distance, and at least the nearest
+:data:`MIN_CANDIDATES` — in that order, up to a limit (``max_candidates``, default
+:data:`MAX_CANDIDATES`); candidates left untried are counted, never dropped silently.
+Per-customer copies (one original registered with several keys) have the same
+descriptor, so all of them are candidates together.
+
 Files are never read here: the front end passes its mesh reader as ``load``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +38,7 @@ from .descriptors import (
     entry_distance,
     shape_descriptor,
 )
-from .store import Match, Registry, RegistryError
+from .store import Match, Registry
 
 RERANK_RATIO = 1.6
 """Candidates within this factor of the best descriptor distance are re-ranked (measured:
@@ -42,7 +49,17 @@ RESIDUAL_FIT = 0.1
 after every SPEC §4 attack, wrong candidates ≥ 0.2); a failed registration says nothing."""
 
 RERANK_CANDIDATES = 4
-"""At most this many candidates are registered against the suspect."""
+"""At most this many distinct originals (file SHA-256) are registered against the suspect."""
+
+MIN_CANDIDATES = 5
+"""``verify --registry`` tries at least the nearest this many entries, however far: it
+tried exactly these before, and a descriptor miss can leave the true original outside
+:data:`RERANK_RATIO` of the best."""
+
+MAX_CANDIDATES = 25
+"""Default limit on the candidates ``verify --registry`` verifies (each costs a verify,
+about a second for a 3k-vertex original): room for a few per-customer copies of each of
+several similar originals. Candidates beyond it are reported as untried."""
 
 MeshLoader = Callable[[Path], tuple[np.ndarray, np.ndarray]]
 """Loads a stored original: path -> (V (m,3) float64, F (t,3) int64)."""
@@ -64,7 +81,7 @@ class Attempt:
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe summary: entry id/name, descriptor distance, verdict or error."""
         doc: dict[str, Any] = {"id": self.match.entry.id, "name": self.match.entry.name,
-                               "distance": self.match.distance,
+                               "distance": json_float(self.match.distance),
                                "residual": json_float(self.match.residual)}
         if self.result is not None:
             doc.update(present=bool(self.result.present),
@@ -97,31 +114,45 @@ def rerank(V_s: np.ndarray, F_s: np.ndarray, matches: Sequence[Match], *,
     """Second identification stage: re-order the nearest candidates by registration residual.
 
     V_s (n,3), F_s (u,3): the suspect; ``matches``: descriptor ranking, closest first.
-    The leading candidates with ``distance <= ratio * best`` (at most ``limit``) get
-    their stored original loaded (``load``, the front end's mesh reader) and the
-    :func:`~meshmark.registry.descriptors.alignment_residual` of the suspect against it; they are
-    re-ordered so that those that fit (residual < :data:`RESIDUAL_FIT`) come first, by
-    residual, then the others in descriptor order (a registration that failed, a missing
-    or unreadable original — residual ``inf`` — says nothing about the candidate), all
-    with ``residual`` set, followed by the other matches unchanged. With fewer than two
-    such candidates, ``matches`` is returned as is.
+    The leading candidates with ``distance <= ratio * best`` (of at most ``limit``
+    distinct originals: entries of one file — per-customer copies — share one
+    registration) get their stored original loaded (``load``, the front end's mesh
+    reader) and the :func:`~meshmark.registry.descriptors.alignment_residual` of the
+    suspect against it; they are re-ordered so that those that fit (residual <
+    :data:`RESIDUAL_FIT`) come first, by residual, then the others in descriptor order (a
+    registration that failed, a missing or unreadable original — residual ``inf`` — says
+    nothing about the candidate), all with ``residual`` set, followed by the other
+    matches unchanged. With fewer than two such distinct originals, ``matches`` is
+    returned as is.
     """
     if not matches:
         return []
     best = matches[0].distance
-    n_close = sum(1 for m in matches[:limit] if m.distance <= ratio * best)
-    if n_close < 2:
+    originals: list[str] = []
+    n_close = 0
+    for m in matches:
+        if not m.distance <= ratio * best:
+            break
+        if m.entry.sha256 not in originals:
+            if len(originals) == limit:
+                break
+            originals.append(m.entry.sha256)
+        n_close += 1
+    if len(originals) < 2:
         return list(matches)
+    residuals: dict[str, float] = {}
     scored = []
     for m in matches[:n_close]:
-        residual = float("inf")
-        if m.entry.object_path.is_file():
-            try:
-                V_o, F_o = load(m.entry.object_path)
-                residual = alignment_residual(V_o, F_o, V_suspect=V_s, F_suspect=F_s)
-            except MeshmarkError:
-                pass
-        scored.append(replace(m, residual=residual))
+        if m.entry.sha256 not in residuals:
+            residual = float("inf")
+            if m.entry.object_path.is_file():
+                try:
+                    V_o, F_o = load(m.entry.object_path)
+                    residual = alignment_residual(V_o, F_o, V_suspect=V_s, F_suspect=F_s)
+                except MeshmarkError:
+                    pass
+            residuals[m.entry.sha256] = residual
+        scored.append(replace(m, residual=residuals[m.entry.sha256]))
     fits = sorted((m for m in scored if m.residual < RESIDUAL_FIT), key=lambda m: m.residual)
     scored = fits + [m for m in scored if not m.residual < RESIDUAL_FIT]
     return scored + list(matches[n_close:])
@@ -143,33 +174,111 @@ def identify_mesh(V: np.ndarray, F: np.ndarray, reg: Registry, *, top: int = 5,
     return matches[:top]
 
 
+@dataclass(frozen=True)
+class Outcome:
+    """What :func:`verify_candidates` found.
+
+    ``match``/``result``: the first candidate whose watermark reads present and its
+    ``VerifyResult`` (``None`` when none did). ``attempts``: every candidate tried, in
+    order. ``candidates``: how many entries qualified; ``untried``: how many of them were
+    not tried because of ``max_candidates`` (0 when a match ended the search);
+    ``entries``: the entries compared.
+    """
+
+    match: Match | None
+    result: Any
+    attempts: list[Attempt] = field(default_factory=list)
+    candidates: int = 0
+    untried: int = 0
+    entries: int = 0
+    max_candidates: int = MAX_CANDIDATES
+
+    @property
+    def matched(self) -> bool:
+        return self.match is not None
+
+    @property
+    def reason(self) -> str | None:
+        """Why no registered original matches (``None`` when one does)."""
+        if self.matched:
+            return None
+        if self.entries == 0:
+            return "the registry has no entries"
+        failed = sum(1 for a in self.attempts if a.result is None)
+        text = (f"the watermark reads absent with every candidate tried "
+                f"({len(self.attempts) - failed} of {self.candidates}")
+        if failed:
+            text += f"; {failed} more could not be verified"
+        text += ")"
+        if self.untried:
+            text += (f"; {self.untried} candidate(s) left untried "
+                     f"(limit {self.max_candidates})")
+        return text
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe: ``matched``, ``reason``, ``original`` (entry dict or ``None``),
+        ``tried`` (the attempts), ``candidates``, ``untried``, ``max_candidates``."""
+        return {"matched": self.matched, "reason": self.reason,
+                "original": self.match.entry.to_dict() if self.match else None,
+                "tried": [a.to_dict() for a in self.attempts],
+                "candidates": self.candidates, "untried": self.untried,
+                "max_candidates": self.max_candidates}
+
+
+def candidates(V_s: np.ndarray, F_s: np.ndarray, reg: Registry, *, load: MeshLoader
+               ) -> tuple[list[Match], int]:
+    """The entries worth verifying the suspect (V_s (n,3), F_s (u,3)) against, in order.
+
+    Every entry within :data:`RERANK_RATIO` of the best descriptor distance, and at least
+    the nearest :data:`MIN_CANDIDATES`, re-ranked (:func:`rerank`). Returns
+    ``(candidates, number of entries compared)``.
+    """
+    ids, d = reg.ranking(mesh_descriptor(V_s, F_s), descriptor_version=DESCRIPTOR_VERSION,
+                         distance=registry_distance)
+    if len(ids) == 0:
+        return [], 0
+    n = max(min(MIN_CANDIDATES, len(ids)), int(np.count_nonzero(d <= RERANK_RATIO * d[0])))
+    matches = [Match(reg.get(int(i)), float(x)) for i, x in zip(ids[:n], d[:n], strict=True)]
+    return rerank(V_s, F_s, matches, load=load), len(ids)
+
+
 def verify_candidates(V_s: np.ndarray, F_s: np.ndarray, reg: Registry, *, load: MeshLoader,
-                      verify: Callable[..., Any], top: int = 5
-                      ) -> tuple[Match | None, Any, list[Attempt]]:
-    """Verify the suspect (V_s (n,3), F_s (u,3)) against its nearest entries, in order.
+                      verify: Callable[..., Any], max_candidates: int = MAX_CANDIDATES
+                      ) -> Outcome:
+    """Verify the suspect (V_s (n,3), F_s (u,3)) against its :func:`candidates`, in order.
 
     ``verify(V_original, F_original, V_suspect, F_suspect, key)`` is ``meshmark.verify``
-    with the caller's options bound. Stops at the first candidate that reads present.
-    Returns ``(match, result, attempts)``; ``match`` and ``result`` are ``None`` when no
-    candidate read present. A candidate whose key does not fit (e.g. a mismatch error)
-    is recorded in ``attempts`` and skipped. Raises :class:`RegistryError` when the
-    registry is empty.
+    with the caller's options bound. Stops at the first candidate that reads present, or
+    after ``max_candidates`` (>= 1) attempts. A candidate whose key does not fit (e.g. a
+    mismatch error) or whose stored original is missing is recorded in the attempts and
+    skipped. Raises :class:`~meshmark.errors.MeshmarkError` when candidates were tried
+    and not one of them could be verified (an "absent" would then be a guess).
     """
+    if max_candidates < 1:
+        raise ValueError("max_candidates must be at least 1")
+    found, entries = candidates(V_s, F_s, reg, load=load)
     attempts: list[Attempt] = []
-    matches = identify_mesh(V_s, F_s, reg, top=top, load=load)
-    if not matches:
-        raise RegistryError(f"registry {reg.root} has no entries")
-    for match in matches:
+    originals: dict[Path, tuple[np.ndarray, np.ndarray]] = {}  # per-customer copies share one
+    for match in found[:max_candidates]:
         try:
             key = Key.from_json(reg.key_json(match.entry.id))
-            if not match.entry.object_path.is_file():
-                raise RegistryError(f"stored original is missing: {match.entry.object_path}")
-            V_o, F_o = load(match.entry.object_path)
-            result = verify(V_o, F_o, V_s, F_s, key)
+            path = match.entry.object_path
+            if path not in originals:
+                if not path.is_file():
+                    raise MeshmarkError(f"stored original is missing: {path}")
+                originals[path] = load(path)
+            result = verify(*originals[path], V_s, F_s, key)
         except MeshmarkError as exc:
             attempts.append(Attempt(match, None, str(exc)))
             continue
         attempts.append(Attempt(match, result, None))
         if result.present:
-            return match, result, attempts
-    return None, None, attempts
+            return Outcome(match, result, attempts, len(found), 0, entries, max_candidates)
+    if attempts and all(a.result is None for a in attempts):
+        errors = "; ".join(f"id {a.match.entry.id} ({a.match.entry.name}): {a.error}"
+                           for a in attempts[:3])
+        more = f" (and {len(attempts) - 3} more)" if len(attempts) > 3 else ""
+        raise MeshmarkError(f"none of the {len(attempts)} candidate(s) could be verified: "
+                            f"{errors}{more}")
+    return Outcome(None, None, attempts, len(found), len(found) - len(attempts), entries,
+                   max_candidates)

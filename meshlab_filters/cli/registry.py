@@ -5,7 +5,9 @@
     meshmark remove ID [--registry DIR]
     meshmark identify SUSPECT [--registry DIR] [--top N] [--no-rerank] [--json]
 
-``--registry`` defaults to ``$MESHMARK_REGISTRY`` or the per-user data folder
+``register`` creates the registry if needed; ``list``, ``remove``, ``identify`` and
+``verify --registry`` refuse a folder without one ("no registry at PATH") and create
+nothing. ``--registry`` defaults to ``$MESHMARK_REGISTRY`` or the per-user data folder
 (:func:`meshmark.registry.default_registry_dir`). The main command line also calls
 :func:`identify_and_verify` (``verify SUSPECT --registry DIR``) and
 :func:`register_after_embed` (``embed --register``).
@@ -28,14 +30,17 @@ from typing import Any
 import numpy as np
 
 import meshmark
-from meshmark.errors import KeyFormatError, KeyMismatchError, MeshmarkError
-from meshmark.registry import Entry, Match, Registry
+from meshmark.errors import MeshmarkError
+from meshmark.registry import Match, Registration, Registry
 from meshmark.registry.descriptors import DESCRIPTOR_VERSION, augmented_descriptors
 from meshmark.registry.identify import (
+    MAX_CANDIDATES,
+    Outcome,
     identify_mesh,
     json_float,
     verify_candidates,
 )
+from meshmark.watermark import check_original
 
 
 def _load(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
@@ -47,69 +52,68 @@ def _load(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
 
 
 def register_original(original_path: str | os.PathLike, key_path: str | os.PathLike,
-                      registry_dir: str | os.PathLike | None = None) -> Entry:
-    """Register ORIGINAL with its key file; returns the (new or existing) entry.
+                      registry_dir: str | os.PathLike | None = None) -> Registration:
+    """Register ORIGINAL with its key file; returns what was done (new or existing entry).
 
-    The key must parse as a ``meshmark.Key`` and belong to the original (same vertex
-    count), otherwise :class:`~meshmark.errors.KeyFormatError` /
-    :class:`~meshmark.errors.KeyMismatchError`.
+    The key must parse as a ``meshmark.Key`` (else :class:`~meshmark.errors.KeyFormatError`)
+    and its fingerprint must be ORIGINAL's geometry — the check ``verify`` makes,
+    :func:`meshmark.watermark.check_original` (else
+    :class:`~meshmark.errors.KeyMismatchError`). The canonical key text is stored.
     """
-    try:
-        key_text = Path(key_path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise KeyFormatError(f"cannot read key {key_path}: {exc}") from exc
-    key = meshmark.Key.from_json(key_text)
+    key = meshmark.Key.load(key_path)
     V, F = _load(original_path)
-    if key.n_vertices != len(V):
-        raise KeyMismatchError(f"key {key_path} is for a mesh of {key.n_vertices} vertices, "
-                               f"{original_path} has {len(V)}")
+    check_original(V, F, key)
     try:
         desc = augmented_descriptors(V, F)
     except MeshmarkError as exc:
         raise MeshmarkError(f"cannot describe {original_path}: {exc}") from exc
-    with Registry(registry_dir) as reg:
-        return reg.add(original_path, key_text, desc, descriptor_version=DESCRIPTOR_VERSION,
-                       n_vertices=len(V), n_faces=len(F))
+    with Registry(registry_dir, mode="create") as reg:
+        return reg.register(original_path, key.to_json(), desc,
+                            descriptor_version=DESCRIPTOR_VERSION, n_vertices=len(V),
+                            n_faces=len(F))
+
+
+def registration_dict(done: Registration) -> dict[str, Any]:
+    """The entry as a JSON-safe dict, with ``existing`` and ``same_original`` (ids)."""
+    return {**done.entry.to_dict(), "existing": done.existing,
+            "same_original": list(done.same_original)}
 
 
 def register_after_embed(original_path: str | os.PathLike, key_path: str | os.PathLike,
                          registry_dir: str | os.PathLike | None = None) -> dict[str, Any]:
-    """What ``meshmark embed --register`` calls: register and return the entry as a dict."""
-    return register_original(original_path, key_path, registry_dir).to_dict()
+    """What ``meshmark embed --register`` calls: register and return :func:`registration_dict`."""
+    return registration_dict(register_original(original_path, key_path, registry_dir))
 
 
 def identify(suspect_path: str | os.PathLike, registry_dir: str | os.PathLike | None = None,
              *, top: int = 5, rerank_candidates: bool = True) -> list[Match]:
     """The ``top`` registered originals closest to the suspect file, closest first
-    (see :func:`identify_mesh`)."""
-    V, F = _load(suspect_path)
-    with Registry(registry_dir) as reg:
+    (see :func:`identify_mesh`). Reads the registry only."""
+    with Registry(registry_dir, mode="read") as reg:  # before the (slow) mesh read
+        V, F = _load(suspect_path)
         return identify_mesh(V, F, reg, top=top, rerank_candidates=rerank_candidates,
                              load=_load)
 
 
 def identify_and_verify(suspect_path: str | os.PathLike,
                         registry_dir: str | os.PathLike | None = None, *,
-                        threshold: float = 0.8, top: int = 5
-                        ) -> tuple[dict[str, Any] | None, Any, list[dict[str, Any]]]:
+                        threshold: float = 0.8, max_candidates: int = MAX_CANDIDATES
+                        ) -> Outcome:
     """Identify the suspect's original, then verify the candidates in order
-    (:func:`meshmark.registry.identify.verify_candidates`).
+    (:func:`meshmark.registry.identify.verify_candidates`); reads the registry only.
 
-    Returns ``(entry, result, tried)``: the matching entry as a dict (``None`` if no
-    candidate reads present), its ``VerifyResult`` (``None`` if none was present), and
-    the attempts as dicts (``id``, ``name``, ``distance``, ``residual``, and
-    ``present``/``correlation`` or ``error``).
+    Returns the :class:`~meshmark.registry.identify.Outcome`: ``match``/``result`` (the
+    entry whose watermark reads present and its ``VerifyResult``, or ``None``),
+    ``attempts``, ``candidates``, ``untried``, ``reason``; ``to_dict()`` is its JSON.
     """
-    V_s, F_s = _load(suspect_path)
 
     def verify(V_o, F_o, V, F, key):
         return meshmark.verify(V_o, F_o, V, F, key, threshold=threshold)
 
-    with Registry(registry_dir) as reg:
-        match, result, attempts = verify_candidates(V_s, F_s, reg, load=_load, verify=verify,
-                                                    top=top)
-    tried = [a.to_dict() for a in attempts]
-    return (match.entry.to_dict() if match else None), result, tried
+    with Registry(registry_dir, mode="read") as reg:
+        V_s, F_s = _load(suspect_path)
+        return verify_candidates(V_s, F_s, reg, load=_load, verify=verify,
+                                 max_candidates=max_candidates)
 
 
 # -- command line -------------------------------------------------------------------------
@@ -120,17 +124,26 @@ def _add_registry_option(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_register(args: argparse.Namespace) -> int:
-    entry = register_original(args.original, args.key, args.registry)
+    done = register_original(args.original, args.key, args.registry)
+    entry = done.entry
     if args.json:
-        print(json.dumps(entry.to_dict()))
+        print(json.dumps(registration_dict(done)))
+        return 0
+    if done.existing:
+        print(f"{args.original} is already registered with this key as id {entry.id} "
+              f"({entry.name}); nothing added")
     else:
         print(f"registered {args.original} as id {entry.id} ({entry.n_vertices} vertices, "
               f"sha256 {entry.sha256[:12]})")
+    if done.same_original:
+        ids = ", ".join(str(i) for i in done.same_original)
+        print(f"note: the same original is also registered with other keys as id {ids} "
+              "(per-customer copies)")
     return 0
 
 
 def cmd_list(args: argparse.Namespace) -> int:
-    with Registry(args.registry) as reg:
+    with Registry(args.registry, mode="read") as reg:
         entries = reg.list()
     if args.json:
         print(json.dumps([e.to_dict() for e in entries]))
@@ -146,9 +159,13 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def cmd_remove(args: argparse.Namespace) -> int:
-    with Registry(args.registry) as reg:
+    with Registry(args.registry, mode="write") as reg:
         entry = reg.remove(args.id)
-    print(f"removed id {entry.id} ({entry.name})")
+    if entry is None:
+        print(f"removed damaged entry id {args.id} (its stored file, if any, was left in "
+              "objects/)")
+    else:
+        print(f"removed id {entry.id} ({entry.name})")
     return 0
 
 
@@ -156,7 +173,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     matches = identify(args.suspect, args.registry, top=args.top,
                        rerank_candidates=not args.no_rerank)
     if args.json:
-        print(json.dumps([{"rank": i + 1, "distance": m.distance,
+        print(json.dumps([{"rank": i + 1, "distance": json_float(m.distance),
                            "residual": json_float(m.residual), **m.entry.to_dict()}
                           for i, m in enumerate(matches)]))
         return 0
@@ -170,14 +187,49 @@ def cmd_identify(args: argparse.Namespace) -> int:
     return 0
 
 
-def _top(value: str) -> int:
+def _count(value: str) -> int:
+    """An option's count: an integer >= 1."""
     try:
         n = int(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected an integer, got {value!r}") from None
     if n < 1:
-        raise argparse.ArgumentTypeError("--top must be at least 1")
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
     return n
+
+
+def _entry_id(value: str) -> int:
+    """An entry id: any integer (ids out of SQLite's range match no entry)."""
+    try:
+        return int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an entry id, got {value!r}") from None
+
+
+def add_max_candidates_option(p: argparse.ArgumentParser) -> None:
+    """``--max-candidates N`` (for ``verify --registry``)."""
+    p.add_argument("--max-candidates", type=_count, default=MAX_CANDIDATES, metavar="N",
+                   help="with --registry: verify at most N candidates (default "
+                        f"{MAX_CANDIDATES}; those left untried are reported)")
+
+
+def report_registry_text(outcome: Outcome) -> list[str]:
+    """Text lines for a ``verify --registry`` outcome, after the verdict line if any."""
+    if outcome.matched:
+        e = outcome.match.entry  # type: ignore[union-attr]
+        return [f"original: id {e.id} ({e.name}), candidate {len(outcome.attempts)} of "
+                f"{outcome.candidates} tried"]
+    lines = [f"no registered original matches: {outcome.reason}"]
+    for a in outcome.attempts:
+        e = a.match.entry
+        what = (f"error: {a.error}" if a.result is None else
+                f"{'PRESENT' if a.result.present else 'absent'}, correlation "
+                f"{a.result.correlation:.4f}")
+        lines.append(f"  tried id {e.id} ({e.name}), distance {a.match.distance:.5f}: {what}")
+    if outcome.untried:
+        lines.append(f"  {outcome.untried} more candidate(s) not tried: raise "
+                     f"--max-candidates (now {outcome.max_candidates}) to try them")
+    return lines
 
 
 def register(subparsers: Any) -> None:
@@ -195,14 +247,14 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=cmd_list)
 
     p = subparsers.add_parser("remove", help="remove a registered original by id")
-    p.add_argument("id", type=int, help="entry id (see 'meshmark list')")
+    p.add_argument("id", type=_entry_id, help="entry id (see 'meshmark list')")
     _add_registry_option(p)
     p.set_defaults(func=cmd_remove)
 
     p = subparsers.add_parser("identify", help="find which registered original a suspect "
                                                "mesh comes from")
     p.add_argument("suspect", help="the suspect mesh")
-    p.add_argument("--top", type=_top, default=5, help="how many candidates to show (default 5)")
+    p.add_argument("--top", type=_count, default=5, help="how many candidates to show (default 5)")
     p.add_argument("--no-rerank", action="store_true",
                    help="rank by the shape descriptor only (skip the registration of the "
                         "nearest candidates)")

@@ -24,6 +24,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--registry", default=None,
                    help="identify the original in this registry (no ORIGINAL/--key needed)")
+    from meshlab_filters.cli.registry import add_max_candidates_option
+
+    add_max_candidates_option(p)
     p.set_defaults(func=cmd_verify)
 
 
@@ -35,9 +38,9 @@ def cmd_verify(args: argparse.Namespace) -> int:
             raise MeshmarkError("with --registry give only the SUSPECT mesh")
         from meshlab_filters.cli.registry import identify_and_verify
 
-        entry, result, tried = identify_and_verify(args.meshes[0], args.registry,
-                                                   threshold=args.threshold)
-        return report_verify(args, result, extra={"original": entry, "tried": tried})
+        outcome = identify_and_verify(args.meshes[0], args.registry, threshold=args.threshold,
+                                      max_candidates=args.max_candidates)
+        return report_registry_verify(args, outcome)
     if len(args.meshes) != 2 or args.key is None:
         raise MeshmarkError("verify needs ORIGINAL SUSPECT --key KEY (or SUSPECT --registry DIR)")
     key = meshmark.Key.load(args.key)
@@ -48,6 +51,28 @@ def cmd_verify(args: argparse.Namespace) -> int:
                              progress=Progress("verifying", enabled=None if not args.json
                                                else False))
     return report_verify(args, result)
+
+
+def report_registry_verify(args: argparse.Namespace, outcome: Any) -> int:
+    """Print a ``verify --registry`` outcome; exit 0 present, 1 when no registered
+    original matches (its own JSON fields ``matched``, ``reason``, ``tried``, ...)."""
+    from meshlab_filters.cli.registry import report_registry_text
+
+    if outcome.matched:
+        if args.json:
+            return report_verify(args, outcome.result, extra=outcome.to_dict())
+        code = report_verify(args, outcome.result)
+        print("\n".join(report_registry_text(outcome)))
+        return code
+    if args.json:
+        # No verdict was read, so the verdict fields are null rather than made-up zeros.
+        print(json.dumps({"present": False, "correlation": None, "threshold": args.threshold,
+                          "bits": None, "bit_errors": None,
+                          "false_positive_probability": None, "message": None,
+                          **outcome.to_dict()}))
+    else:
+        print("\n".join(report_registry_text(outcome)))
+    return 1
 
 
 def report_verify(args: argparse.Namespace, result: Any, extra: dict | None = None) -> int:
