@@ -206,7 +206,7 @@ class Outcome:
             return "the registry has no entries"
         failed = sum(1 for a in self.attempts if a.result is None)
         text = (f"the watermark reads absent with every candidate tried "
-                f"({len(self.attempts) - failed} of {self.candidates}")
+                f"({len(self.attempts) - failed} of {self.candidates} candidates")
         if failed:
             text += f"; {failed} more could not be verified"
         text += ")"

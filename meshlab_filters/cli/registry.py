@@ -31,7 +31,8 @@ import numpy as np
 
 import meshmark
 from meshmark.errors import MeshmarkError
-from meshmark.registry import Match, Registration, Registry
+from meshmark.registry import DB_NAME, Match, Registration, Registry, default_registry_dir
+from meshmark.registry.database import inspect_database
 from meshmark.registry.descriptors import DESCRIPTOR_VERSION, augmented_descriptors
 from meshmark.registry.identify import (
     MAX_CANDIDATES,
@@ -60,6 +61,9 @@ def register_original(original_path: str | os.PathLike, key_path: str | os.PathL
     :func:`meshmark.watermark.check_original` (else
     :class:`~meshmark.errors.KeyMismatchError`). The canonical key text is stored.
     """
+    root = Path(registry_dir).expanduser() if registry_dir is not None else None
+    # Another program's database is refused before the slow part (reading, describing).
+    inspect_database((root or default_registry_dir()) / DB_NAME)
     key = meshmark.Key.load(key_path)
     V, F = _load(original_path)
     check_original(V, F, key)
@@ -67,7 +71,7 @@ def register_original(original_path: str | os.PathLike, key_path: str | os.PathL
         desc = augmented_descriptors(V, F)
     except MeshmarkError as exc:
         raise MeshmarkError(f"cannot describe {original_path}: {exc}") from exc
-    with Registry(registry_dir, mode="create") as reg:
+    with Registry(root, mode="create") as reg:
         return reg.register(original_path, key.to_json(), desc,
                             descriptor_version=DESCRIPTOR_VERSION, n_vertices=len(V),
                             n_faces=len(F))
