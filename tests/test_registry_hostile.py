@@ -338,3 +338,28 @@ def test_candidates_that_cannot_be_verified_are_an_error_not_absent(tmp_path, ca
                          capsys)
     assert code == 2 and out == ""
     one_error_line(err, "could be verified", "stored original is missing")
+
+
+def test_rerank_registers_each_distinct_original_once(tmp_path):
+    from meshmark.registry import Match
+    from meshmark.registry.identify import rerank
+
+    from .test_registry import _load
+
+    loads: list[Path] = []
+
+    def load(path):
+        loads.append(path)
+        return _load(path)
+
+    desc = np.ones(12, np.float32)
+    with Registry(tmp_path / "reg") as reg:
+        spot = reg.add(shared_mesh("spot.obj"), KEY, desc, descriptor_version=1,
+                       n_vertices=1, n_faces=1)
+        cows = [reg.add(shared_mesh("cow.obj"), json.dumps({"customer": i}), desc,
+                        descriptor_version=1, n_vertices=1, n_faces=1) for i in range(3)]
+        V, F = _load(shared_mesh("cow.obj"))
+        matches = [Match(spot, 0.010)] + [Match(c, 0.011) for c in cows]
+        ranked = rerank(V * 2.0, F, matches, load=load)
+    assert len(loads) == 2  # spot once, the three cow copies once
+    assert [m.entry.id for m in ranked] == [c.id for c in cows] + [spot.id]

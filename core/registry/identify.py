@@ -163,12 +163,16 @@ def identify_mesh(V: np.ndarray, F: np.ndarray, reg: Registry, *, top: int = 5,
                   ) -> list[Match]:
     """The ``top`` entries of an open registry closest to the suspect (V (n,3), F (u,3)).
 
-    Descriptor ranking, then (unless ``rerank_candidates`` is false) :func:`rerank`.
+    Descriptor ranking, then (unless ``rerank_candidates`` is false) :func:`rerank` over
+    every entry within its ratio — not only the first ``top``, which per-customer copies
+    of one original (equal distances) could fill.
     """
-    desc = mesh_descriptor(V, F)
-    want = max(top, RERANK_CANDIDATES) if rerank_candidates else top
-    matches = reg.identify(desc, descriptor_version=DESCRIPTOR_VERSION,
-                           distance=registry_distance, top=want)
+    ids, d = reg.ranking(mesh_descriptor(V, F), descriptor_version=DESCRIPTOR_VERSION,
+                         distance=registry_distance)
+    n = top
+    if rerank_candidates and len(ids):
+        n = max(top, RERANK_CANDIDATES, int(np.count_nonzero(d <= RERANK_RATIO * d[0])))
+    matches = [Match(reg.get(int(i)), float(x)) for i, x in zip(ids[:n], d[:n], strict=True)]
     if rerank_candidates:
         matches = rerank(V, F, matches, load=load)
     return matches[:top]
