@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 import meshmark
-from meshmark.errors import MeshmarkError
+from meshmark.errors import KeyMismatchError, MeshmarkError
 from meshmark.registry import DB_NAME, Match, Registration, Registry, default_registry_dir
 from meshmark.registry.database import inspect_database
 from meshmark.registry.descriptors import DESCRIPTOR_VERSION, augmented_descriptors
@@ -66,7 +66,10 @@ def register_original(original_path: str | os.PathLike, key_path: str | os.PathL
     inspect_database((root or default_registry_dir()) / DB_NAME)
     key = meshmark.Key.load(key_path)
     V, F = _load(original_path)
-    check_original(V, F, key)
+    try:
+        check_original(V, F, key)
+    except KeyMismatchError as exc:
+        raise KeyMismatchError(f"key {key_path} does not fit {original_path}: {exc}") from exc
     try:
         desc = augmented_descriptors(V, F)
     except MeshmarkError as exc:
