@@ -193,7 +193,9 @@ class MESHMARK_OT_verify(Operator):
                     key_path=_setting(self, context, "key_path"),
                     original_object=original_object,
                     original_path=original_path,
-                    threshold=_setting(self, context, "threshold"),
+                    threshold=(_setting(self, context, "threshold")
+                               if _setting(self, context, "use_paper_threshold") else None),
+                    max_false_positive=_setting(self, context, "max_false_positive"),
                     progress=progress,
                 )
         except Exception as exc:  # noqa: BLE001 - every failure becomes a report
@@ -214,9 +216,10 @@ def store_result(settings: bpy.types.PropertyGroup, res, suspect_name: str) -> N
     settings.result_fpp = format_probability(res.false_positive_probability)
     settings.result_message = res.message or ""
     verdict = "PRESENT" if res.present else "ABSENT"
-    text = (f"Watermark {verdict} in '{suspect_name}': correlation {corr:.3f} "
-            f"(threshold {float(res.threshold):.2f}), {int(res.bit_errors)}/{int(res.bits)} "
-            f"bit errors, false-positive probability {settings.result_fpp}")
+    text = (f"Watermark {verdict} in '{suspect_name}': false-alarm probability "
+            f"{format_probability(res.false_alarm_probability)} ({res.decision_rule}), "
+            f"correlation {corr:.3f}, {int(res.bit_errors)}/{int(res.bits)} "
+            f"bit errors, binomial false-positive probability {settings.result_fpp}")
     if res.message:
         text += f", message '{res.message}'"
     settings.result_summary = text

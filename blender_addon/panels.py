@@ -90,7 +90,10 @@ class MESHMARK_PT_verify(_WatermarkPanel, Panel):
             col.prop(settings, "original_path")
         col.prop(settings, "suspect_object")
         col.prop(settings, "key_path")
-        col.prop(settings, "threshold")
+        col.prop(settings, "max_false_positive")
+        col.prop(settings, "use_paper_threshold")
+        if settings.use_paper_threshold:
+            col.prop(settings, "threshold")
 
         row = layout.row()
         row.scale_y = 1.4

@@ -101,9 +101,21 @@ def verify_properties() -> dict:
             name="Original File", default="", subtype="FILE_PATH",
             description="Unwatermarked original mesh file (OBJ, OFF or PLY)",
         ),
+        "max_false_positive": FloatProperty(
+            name="Max False Alarm", default=DEFAULTS.DEFAULT_MAX_FALSE_POSITIVE,
+            min=1e-30, max=0.5, precision=8, step=1,
+            description="The watermark counts as present when the probability that a mesh "
+                        "not carrying this key's mark scores as high is at most this",
+        ),
+        "use_paper_threshold": BoolProperty(
+            name="Paper's Rule", default=False,
+            description="Decide by the 2009 paper's rule instead (bit correlation at or "
+                        "above the threshold); for comparing with the paper",
+        ),
         "threshold": FloatProperty(
-            name="Threshold", default=DEFAULTS.DEFAULT_THRESHOLD, min=-1.0, max=1.0,
-            description="Correlation at or above which the watermark counts as present",
+            name="Threshold", default=DEFAULTS.DEFAULT_THRESHOLD, min=0.0, max=1.0,
+            description="Paper's rule: correlation at or above which the watermark counts "
+                        "as present",
         ),
     }
 

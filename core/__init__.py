@@ -23,8 +23,9 @@ from .errors import (
     PayloadError,
 )
 from .key import Key
+from .verification import VerifyResult, verify
 from .version import __version__
-from .watermark import PreparedMark, VerifyResult, embed, prepare_mark, verify
+from .watermark import PreparedMark, embed, prepare_mark
 
 __all__ = [
     "DEFAULT_BAND",

@@ -18,12 +18,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("meshes", nargs="+", metavar="MESH",
                    help="ORIGINAL SUSPECT (or only SUSPECT with --registry)")
     p.add_argument("--key", help="secret key file (JSON) of ORIGINAL")
-    p.add_argument("--threshold", type=float, default=defaults.DEFAULT_THRESHOLD,
-                   help="correlation threshold for 'present' "
-                        f"(default {defaults.DEFAULT_THRESHOLD})")
+    p.add_argument("--max-false-positive", type=float, metavar="P",
+                   default=defaults.DEFAULT_MAX_FALSE_POSITIVE,
+                   help="present when the probability that a mesh not carrying this key's "
+                        "mark scores as high is at most P (default "
+                        f"{defaults.DEFAULT_MAX_FALSE_POSITIVE:g}; in (0, 1))")
+    p.add_argument("--threshold", type=float, default=None,
+                   help="the paper's protocol instead: present when the bit correlation is "
+                        f"at least this (the paper uses {defaults.DEFAULT_THRESHOLD})")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--registry", default=None,
                    help="identify the original in this registry (no ORIGINAL/--key needed)")
+    from meshlab_filters.cli.registry import add_max_candidates_option
+
+    add_max_candidates_option(p)
     p.set_defaults(func=cmd_verify)
 
 
@@ -35,9 +43,10 @@ def cmd_verify(args: argparse.Namespace) -> int:
             raise MeshmarkError("with --registry give only the SUSPECT mesh")
         from meshlab_filters.cli.registry import identify_and_verify
 
-        entry, result, tried = identify_and_verify(args.meshes[0], args.registry,
-                                                   threshold=args.threshold)
-        return report_verify(args, result, extra={"original": entry, "tried": tried})
+        outcome = identify_and_verify(args.meshes[0], args.registry, threshold=args.threshold,
+                                      max_false_positive=args.max_false_positive,
+                                      max_candidates=args.max_candidates)
+        return report_registry_verify(args, outcome)
     if len(args.meshes) != 2 or args.key is None:
         raise MeshmarkError("verify needs ORIGINAL SUSPECT --key KEY (or SUSPECT --registry DIR)")
     key = meshmark.Key.load(args.key)
@@ -45,16 +54,40 @@ def cmd_verify(args: argparse.Namespace) -> int:
     suspect = load_mesh(args.meshes[1])
     result = meshmark.verify(original.V, original.F, suspect.V, suspect.F, key,
                              threshold=args.threshold,
+                             max_false_positive=args.max_false_positive,
                              progress=Progress("verifying", enabled=None if not args.json
                                                else False))
     return report_verify(args, result)
+
+
+def report_registry_verify(args: argparse.Namespace, outcome: Any) -> int:
+    """Print a ``verify --registry`` outcome; exit 0 present, 1 when no registered
+    original matches (its own JSON fields ``matched``, ``reason``, ``tried``, ...)."""
+    from meshlab_filters.cli.registry import report_registry_text
+
+    if outcome.matched:
+        if args.json:
+            return report_verify(args, outcome.result, extra=outcome.to_dict())
+        code = report_verify(args, outcome.result)
+        print("\n".join(report_registry_text(outcome)))
+        return code
+    if args.json:
+        # No verdict was read, so the verdict fields are null rather than made-up zeros.
+        print(json.dumps({"present": False, "correlation": None, "threshold": args.threshold,
+                          "bits": None, "bit_errors": None,
+                          "false_positive_probability": None, "message": None,
+                          **outcome.to_dict()}))
+    else:
+        print("\n".join(report_registry_text(outcome)))
+    return 1
 
 
 def report_verify(args: argparse.Namespace, result: Any, extra: dict | None = None) -> int:
     """Print the verdict (a line, or JSON with ``--json``); exit 0 present, 1 absent."""
     if result is None:
         doc = {"present": False, "correlation": 0.0, "threshold": args.threshold,
-               "bits": 0, "bit_errors": 0, "false_positive_probability": 1.0, "message": None}
+               "bits": 0, "bit_errors": 0, "false_positive_probability": 1.0, "message": None,
+               "statistic": 0.0, "false_alarm_probability": 1.0, "decision_rule": ""}
     else:
         doc = result.to_dict()
     if extra:
@@ -63,12 +96,24 @@ def report_verify(args: argparse.Namespace, result: Any, extra: dict | None = No
         print(json.dumps(doc))
     else:
         verdict = "PRESENT" if doc["present"] else "absent"
-        line = (f"watermark {verdict}: correlation {doc['correlation']:.4f} "
-                f"(threshold {doc['threshold']}), {doc['bit_errors']}/{doc['bits']} bit errors, "
-                f"false-positive probability {doc['false_positive_probability']:.3g}")
+        line = f"watermark {verdict}: "
+        if doc.get("decision_rule"):
+            line += (f"false-alarm probability {_probability(doc)} "
+                     f"(statistic {doc['statistic']:.2f}; rule: {doc['decision_rule']}), ")
+        line += (f"correlation {doc['correlation']:.4f}, {doc['bit_errors']}/{doc['bits']} "
+                 f"bit errors, binomial false-positive probability "
+                 f"{doc['false_positive_probability']:.3g}")
         if doc.get("message") is not None:
             line += f", message {doc['message']!r}"
         if extra and extra.get("original"):
             line += f", original: {extra['original']}"
         print(line)
     return 0 if doc["present"] else 1
+
+
+def _probability(doc: dict[str, Any]) -> str:
+    """The false-alarm probability as text; below float range, from its log10."""
+    p = doc["false_alarm_probability"]
+    if p > 0 or "log10_false_alarm" not in doc:
+        return f"{p:.3g}"
+    return f"10^{doc['log10_false_alarm']:.1f}"
