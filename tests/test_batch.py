@@ -101,7 +101,8 @@ def test_batch_embed_folder_local(tmp_path, capsys):
         assert verify_present(capsys, src / name, marked, key)
     assert not (out / "garbage.obj").exists() and not (out / "garbage.key.json").exists()
     report = (out / "report.csv").read_text().splitlines()
-    assert report[0].startswith("item,status,present,correlation")
+    assert report[0].startswith("item,status,present,false_alarm_probability,statistic,"
+                                "decision_rule,correlation")
     assert len(report) == 5
     assert len((out / "report.jsonl").read_text().splitlines()) == 4
     keys_before = {p: p.read_bytes() for p in out.rglob("*.key.json")}
@@ -271,11 +272,12 @@ def test_batch_embed_register_and_scan_on_a_dask_cluster(dask_cluster, tmp_path,
     shutil.copy(src / "dome.obj", suspects / "unmarked-dome.obj")
     expected["unmarked-dome.obj"] = None
 
-    # --top 1: an absent suspect is verified against each candidate, and a verify against
-    # a wrong original is the slow case (measured: ~30 s for these 500-vertex meshes at
-    # load 10, against ~1 s for the right one)
+    # --max-candidates 1: an absent suspect is verified against each candidate, and a
+    # verify against a wrong original is the slow case (measured: ~30 s for these
+    # 500-vertex meshes at load 10, against ~1 s for the right one)
     code, rows = run_json(capsys, ["batch", "scan", str(suspects), "--registry", str(reg),
-                                   "--scheduler", dask_cluster, "--top", "1", "--json",
+                                   "--scheduler", dask_cluster, "--max-candidates", "1",
+                                   "--json",
                                    "--quiet",
                                    "--report", str(tmp_path / "scan")])
     assert code == 0, rows
@@ -286,8 +288,12 @@ def test_batch_embed_register_and_scan_on_a_dask_cluster(dask_cluster, tmp_path,
         assert r["status"] == "ok" and r["error"] is None, r
         assert r["present"] is (original is not None), r
         assert r["original"] == original, r
-        if original is not None:
-            assert r["false_positive_probability"] < 1e-3
+        if original is not None:  # the calibrated verdict, as meshmark verify's default
+            assert r["false_alarm_probability"] <= 1e-6 and r["statistic"] > 0, r
+            assert r["decision_rule"] and r["correlation"] is not None, r
+            assert r["candidates"] >= 1 and r["tried"], r
+        else:  # no registered original matches: no verdict, and why
+            assert r["correlation"] is None and r["reason"], r
     assert len((tmp_path / "scan.csv").read_text().splitlines()) == len(expected) + 1
 
 

@@ -229,6 +229,17 @@ class Outcome:
                 "max_candidates": self.max_candidates}
 
 
+def candidate_count(distances: np.ndarray) -> int:
+    """How many of the ranked entries (descriptor distances (N,), ascending) are
+    candidates: every one within :data:`RERANK_RATIO` of the best, at least the nearest
+    :data:`MIN_CANDIDATES`. Also used by front ends that rank on one machine and verify on
+    another (``meshmark batch scan``)."""
+    d = np.asarray(distances, dtype=np.float64)
+    if len(d) == 0:
+        return 0
+    return max(min(MIN_CANDIDATES, len(d)), int(np.count_nonzero(d <= RERANK_RATIO * d[0])))
+
+
 def candidates(V_s: np.ndarray, F_s: np.ndarray, reg: Registry, *, load: MeshLoader
                ) -> tuple[list[Match], int]:
     """The entries worth verifying the suspect (V_s (n,3), F_s (u,3)) against, in order.
@@ -241,7 +252,7 @@ def candidates(V_s: np.ndarray, F_s: np.ndarray, reg: Registry, *, load: MeshLoa
                          distance=registry_distance)
     if len(ids) == 0:
         return [], 0
-    n = max(min(MIN_CANDIDATES, len(ids)), int(np.count_nonzero(d <= RERANK_RATIO * d[0])))
+    n = candidate_count(d)
     matches = [Match(reg.get(int(i)), float(x)) for i, x in zip(ids[:n], d[:n], strict=True)]
     return rerank(V_s, F_s, matches, load=load), len(ids)
 

@@ -6,6 +6,7 @@
     meshmark attack NAME INPUT OUTPUT [--level X] [--seed N]
     meshmark register | list | remove | identify ...     (the owner registry)
     meshmark bench [--quick]
+    meshmark batch embed|scan|verify ...                  (catalogues, on Dask)
     meshmark demo
 
 Each command module has ``register(subparsers)`` (adds its parser, sets ``func``) and
@@ -25,7 +26,7 @@ from meshmark.errors import MeshmarkError
 from meshmark.version import __version__
 
 #: The command modules, in the order ``meshmark --help`` lists them.
-COMMANDS = ("embed", "verify", "attack", "registry", "bench", "demo")
+COMMANDS = ("embed", "verify", "attack", "registry", "bench", "batch", "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:

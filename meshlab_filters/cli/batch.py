@@ -1,11 +1,13 @@
-"""The ``batch`` sub-commands of the ``meshmark`` command line (issue 14, SPEC §5).
+"""``meshmark batch embed|scan|verify`` (issue 14, SPEC §5): many meshes at once, on Dask.
 
     meshmark batch embed SOURCES... --out DIR [--register [--registry DIR]]
                    [--bits K | --message TEXT] [--strength S] [--patch-size N] [--band F]
-                   [--scheme S] [--seed N] [--force] [DASK] [--json] [--quiet]
-    meshmark batch scan SUSPECTS... [--registry DIR] [--report PATH] [--top N]
-                   [--threshold T] [DASK] [--json] [--quiet]
-    meshmark batch verify MANIFEST [--report PATH] [--threshold T] [DASK] [--json] [--quiet]
+                   [--scheme S] [--adaptive] [--tangent T] [--seed N] [--force] [DASK]
+                   [--json] [--quiet]
+    meshmark batch scan SUSPECTS... [--registry DIR] [--report PATH] [--max-candidates N]
+                   [--max-false-positive P | --threshold T] [DASK] [--json] [--quiet]
+    meshmark batch verify MANIFEST [--report PATH] [--max-false-positive P | --threshold T]
+                   [DASK] [--json] [--quiet]
 
     DASK: --jobs N (local worker processes, default: the number of cores)
           | --scheduler tcp://HOST:PORT (an existing cluster)
@@ -15,7 +17,10 @@ manifests (.csv with a ``path`` column, or a .json list); the verify MANIFEST ha
 columns ``original``, ``suspect``, ``key``. ``batch embed`` writes ``DIR/<name>`` and
 ``DIR/<name stem>.key.json`` per item, ``DIR/report.csv`` and ``DIR/report.jsonl``, and a
 journal that makes a rerun finish an interrupted batch (see :mod:`meshlab_filters.batch`).
-With ``--json`` one JSON object per item is printed on stdout as it completes.
+``batch scan`` verifies each suspect as ``verify SUSPECT --registry`` does. Verdicts are
+``meshmark verify``'s: calibrated (false-alarm probability at most P) unless ``--threshold``
+selects the paper's rule. With ``--json`` one JSON object per item is printed on stdout as
+it completes.
 
 Exit codes: 0 when every item was processed (whatever the verdicts), 2 when any item
 failed or the batch could not start (one line on stderr).
@@ -25,12 +30,14 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
-import meshmark
-from meshlab_filters.cli import _positive, parse_seed
+from meshlab_filters.cli.options import parse_seed, positive
+from meshmark import defaults
 from meshmark.errors import MeshmarkError
+from meshmark.registry.identify import MAX_CANDIDATES
 
 
 def _jobs(value: str) -> int:
@@ -46,20 +53,10 @@ def _jobs(value: str) -> int:
 
 def _band(value: str) -> float:
     """argparse type of --band: a fraction in (0, 1]."""
-    x = _positive(float)(value)
+    x = positive(float)(value)
     if x > 1:
         raise argparse.ArgumentTypeError(f"--band must be a fraction in (0, 1], got {value!r}")
     return x
-
-
-def _top(value: str) -> int:
-    try:
-        n = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {value!r}") from None
-    if not 1 <= n <= 100:
-        raise argparse.ArgumentTypeError("--top must be in [1, 100]")
-    return n
 
 
 def _scheduler(value: str) -> str:
@@ -81,9 +78,17 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
 
 
-def _add_threshold(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--threshold", type=float, default=0.8,
-                   help="correlation threshold for 'present' (default 0.8)")
+def _add_verdict(p: argparse.ArgumentParser) -> None:
+    """The verdict options of ``meshmark verify``, and ``--report``."""
+    rule = p.add_mutually_exclusive_group()
+    rule.add_argument("--max-false-positive", type=float, metavar="P",
+                      default=defaults.DEFAULT_MAX_FALSE_POSITIVE,
+                      help="present when the probability that a mesh not carrying the key's "
+                           "mark scores as high is at most P (default "
+                           f"{defaults.DEFAULT_MAX_FALSE_POSITIVE:g}; in (0, 1))")
+    rule.add_argument("--threshold", type=float, default=None,
+                      help="the paper's protocol instead: present when the bit correlation "
+                           f"is at least this (the paper uses {defaults.DEFAULT_THRESHOLD})")
     p.add_argument("--report", default=None, metavar="PATH",
                    help="write PATH.csv and PATH.jsonl (or report.csv/.jsonl in PATH if it "
                         "is a folder or ends with '/')")
@@ -107,22 +112,22 @@ def register(subparsers: Any) -> None:
                    help="one secret seed for every item (default: a fresh random one per "
                         "item, stored in its key)")
     payload = e.add_mutually_exclusive_group()
-    payload.add_argument("--bits", type=_positive(int), default=meshmark.DEFAULT_BITS,
-                         help=f"watermark length k (default {meshmark.DEFAULT_BITS})")
+    payload.add_argument("--bits", type=positive(int), default=defaults.DEFAULT_BITS,
+                         help=f"watermark length k (default {defaults.DEFAULT_BITS})")
     payload.add_argument("--message", help="text payload (owner id, …), error-protected")
-    e.add_argument("--strength", type=_positive(float), default=meshmark.DEFAULT_STRENGTH,
+    e.add_argument("--strength", type=positive(float), default=defaults.DEFAULT_STRENGTH,
                    help="strength as a fraction of the bounding-box diagonal "
-                        f"(default {meshmark.DEFAULT_STRENGTH})")
-    e.add_argument("--patch-size", type=_positive(int), default=meshmark.DEFAULT_PATCH_SIZE,
-                   help=f"vertices per sub-mesh (default {meshmark.DEFAULT_PATCH_SIZE})")
-    e.add_argument("--band", type=_band, default=meshmark.DEFAULT_BAND,
+                        f"(default {defaults.DEFAULT_STRENGTH})")
+    e.add_argument("--patch-size", type=positive(int), default=defaults.DEFAULT_PATCH_SIZE,
+                   help=f"vertices per sub-mesh (default {defaults.DEFAULT_PATCH_SIZE})")
+    e.add_argument("--band", type=_band, default=defaults.DEFAULT_BAND,
                    help=f"low-frequency fraction carrying the mark "
-                        f"(default {meshmark.DEFAULT_BAND})")
-    e.add_argument("--scheme", choices=["meshmark", "paper", "ohbuchi", "cayre"],
-                   default=meshmark.DEFAULT_SCHEME, help="watermarking scheme")
+                        f"(default {defaults.DEFAULT_BAND})")
+    e.add_argument("--scheme", choices=defaults.SCHEME_NAMES,
+                   default=defaults.DEFAULT_SCHEME, help="watermarking scheme")
     e.add_argument("--adaptive", action="store_true",
                    help="adaptive strength per sub-mesh (paper §4.2)")
-    e.add_argument("--tangent", type=_positive(float, zero=True), default=None,
+    e.add_argument("--tangent", type=positive(float, zero=True), default=None,
                    help="meshmark scheme: relative RMS of the tangential displacement")
     e.add_argument("--register", action="store_true",
                    help="also store every original and its key in the owner registry")
@@ -139,19 +144,18 @@ def register(subparsers: Any) -> None:
                    help="mesh file, folder (recursive) or manifest (.csv/.json)")
     s.add_argument("--registry", default=None, metavar="DIR",
                    help="registry folder (default: $MESHMARK_REGISTRY or the per-user one)")
-    s.add_argument("--top", type=_top, default=5,
-                   help="registered candidates considered per suspect (default 5)")
-    s.add_argument("--exhaustive", action="store_true",
-                   help="verify every one of the --top candidates, not only those whose "
-                        "registration fits the suspect")
-    _add_threshold(s)
+    s.add_argument("--max-candidates", type=positive(int), default=MAX_CANDIDATES,
+                   metavar="N",
+                   help="verify at most N candidates per suspect, as verify --registry "
+                        f"(default {MAX_CANDIDATES}; those left untried are counted)")
+    _add_verdict(s)
     _common(s)
     s.set_defaults(func=handler)
 
     v = sub.add_parser("verify", help="verify the (original, suspect, key) rows of a manifest")
     v.add_argument("manifest", metavar="MANIFEST",
                    help=".csv (header original,suspect,key) or .json list of such objects")
-    _add_threshold(v)
+    _add_verdict(v)
     _common(v)
     v.set_defaults(func=handler)
 
@@ -163,9 +167,9 @@ def handler(args: argparse.Namespace) -> int:
     except (MeshmarkError, KeyboardInterrupt, MemoryError):
         raise
     except Exception as exc:  # SPEC §5: never a traceback, never an exit code of 0 or 1
-        from meshlab_filters.batch import _one_line
+        from meshlab_filters.batch import one_line
 
-        raise MeshmarkError(f"batch {args.batch_command} failed: {_one_line(exc)}") from exc
+        raise MeshmarkError(f"batch {args.batch_command} failed: {one_line(exc)}") from exc
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -192,22 +196,25 @@ def _run(args: argparse.Namespace) -> int:
         _summary(args, job.counts, f"; report: {out / 'report.csv'}")
         return code
 
+    from meshmark.verification import check_max_false_positive
+
+    check_max_false_positive(args.max_false_positive)  # before a cluster starts
     prefix = batch.report_prefix(args.report, None)
-    if prefix is not None and not prefix.parent.is_dir():  # before a cluster starts
-        raise MeshmarkError(f"cannot write report {prefix}.csv: folder {prefix.parent} "
-                            "does not exist")
-    job = batch.ReadBatch(prefix, threshold=args.threshold, json_lines=args.json,
-                          quiet=args.quiet)
+    if prefix is not None:
+        batch.Report.check(prefix)  # before a cluster starts
+    job = batch.ReadBatch(prefix, max_false_positive=args.max_false_positive,
+                          threshold=args.threshold, json_lines=args.json, quiet=args.quiet)
     if args.batch_command == "scan":
         suspects = batch.discover(args.sources)
         from meshmark.registry import Registry, RegistryError
 
-        with Registry(args.registry) as reg:  # an empty registry fails before Dask starts
+        # read-only: a missing or empty registry fails before Dask starts, creating nothing
+        with Registry(args.registry, mode="read") as reg:
             if len(reg) == 0:
                 raise RegistryError(f"registry {reg.root} has no entries")
         with batch.dask_client(args.jobs, args.scheduler) as client:
-            code = job.scan(client, suspects, args.registry, top=args.top,
-                            exhaustive=args.exhaustive)
+            code = job.scan(client, suspects, args.registry,
+                            max_candidates=args.max_candidates)
     else:
         manifest = Path(args.manifest)
         if not manifest.is_file():
@@ -221,8 +228,6 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _summary(args: argparse.Namespace, counts: dict[str, int], extra: str) -> None:
-    import sys
-
     if args.quiet:
         return
     print(f"batch {args.batch_command}: {counts['ok']} ok, {counts['failed']} failed, "
