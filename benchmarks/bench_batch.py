@@ -29,7 +29,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import meshmark
 from meshlab_filters import batch
 
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
@@ -41,10 +40,7 @@ def run_once(manifest: Path, workers: int, register: bool, root: Path) -> dict:
     """One batch on a fresh LocalCluster of ``workers`` processes; returns its numbers."""
     out = root / f"out-{workers}{'-reg' if register else ''}"
     items = batch.discover([manifest])
-    options = batch.EmbedOptions(bits=meshmark.DEFAULT_BITS, message=None,
-                                 strength=meshmark.DEFAULT_STRENGTH,
-                                 patch_size=meshmark.DEFAULT_PATCH_SIZE,
-                                 band=meshmark.DEFAULT_BAND, scheme=meshmark.DEFAULT_SCHEME)
+    options = batch.EmbedOptions()  # meshmark.defaults, as `meshmark batch embed`
     rows: list[dict] = []
     job = batch.EmbedBatch(items, out, options, register=register,
                            registry=str(root / f"registry-{workers}") if register else None,
