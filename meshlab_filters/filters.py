@@ -31,10 +31,11 @@ import pymeshlab
 
 import meshmark
 from meshmark import defaults
-from meshmark.errors import MeshError
+from meshmark.errors import FileError, MeshError, ParameterError
 from meshmark.files import check_target
 
-__all__ = ["arrays_to_mesh", "embed_watermark", "mesh_to_arrays", "verify_watermark"]
+__all__ = ["arrays_to_mesh", "embed_watermark", "embed_watermark_all_layers", "layer_key_name",
+           "mesh_to_arrays", "verify_watermark"]
 
 
 def mesh_to_arrays(mesh: pymeshlab.Mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -152,9 +153,14 @@ def embed_watermark(ms: pymeshlab.MeshSet, *, key_path: str | os.PathLike, seed:
                              force=force, after=add_layer, seed=seed, bits=bits,
                              message=message, patch_size=patch_size, band=band, scheme=scheme,
                              adaptive=adaptive or None, tangent=tangent)
-    key = outcome.key
+    return _embed_info(outcome.key, outcome.after, original_id, key_path, outcome.distortion)
+
+
+def _embed_info(key: meshmark.Key, layer_id: int, original_id: int,
+                key_path: str | os.PathLike, mrms: float | None) -> dict[str, Any]:
+    """What the embed filters return for one layer."""
     return {
-        "layer_id": outcome.after,
+        "layer_id": int(layer_id),
         "original_id": int(original_id),
         "key_path": str(Path(key_path)),
         "bits": int(key.bits),
@@ -164,8 +170,116 @@ def embed_watermark(ms: pymeshlab.MeshSet, *, key_path: str | os.PathLike, seed:
         "seed": int(key.seed),
         "patches": int(key.n_patches),
         "message": key.message,
-        "mrms": outcome.distortion,
+        "mrms": mrms,
     }
+
+
+def _layer_ids(ms: pymeshlab.MeshSet) -> list[int]:
+    """The ids of every layer, in id order (ids are not renumbered after a deletion)."""
+    ids, i = [], 0
+    while len(ids) < ms.mesh_number():
+        if ms.mesh_id_exists(i):
+            ids.append(i)
+        i += 1
+    return ids
+
+
+def layer_key_name(label: str, mesh_id: int) -> str:
+    """Key file name of a layer: its label without a file extension (``cow.obj`` ->
+    ``cow.key.json``), characters a file name cannot hold replaced by ``_``; a layer
+    without a label is ``layer<id>.key.json``."""
+    stem = label.rsplit(".", 1)[0] if "." in label.lstrip(".") else label
+    stem = "".join("_" if c in '/\\:*?"<>|\0' else c for c in stem).strip().lstrip(".")
+    return f"{stem or f'layer{mesh_id}'}.key.json"
+
+
+def embed_watermark_all_layers(ms: pymeshlab.MeshSet, *, key_dir: str | os.PathLike,
+                               seed: int | None = None, strength: float | None = None,
+                               max_mrms: float | None = None, force: bool = False,
+                               **options: Any) -> list[dict[str, Any]]:
+    """Watermark every layer of the MeshSet, one key per layer, all or nothing.
+
+    Each layer present when the filter is called gets its own key,
+    ``key_dir/<layer label>.key.json`` (:func:`layer_key_name`), and a watermarked copy
+    added as "<label> (watermarked)", as :func:`embed_watermark` does for the current
+    one. Every key is checked before the first embedding (existing files need
+    ``force``; two layers whose keys would share a name are refused), the keys are
+    written through one :class:`meshmark.files.FileSet` after every layer is marked, and
+    the layers are added only then: a failure anywhere (a layer too small for the
+    payload, a key that cannot be written) leaves no key and the MeshSet as it was.
+
+    Args:
+        ms: the MeshSet; every layer is an original.
+        key_dir: an existing folder for the keys.
+        seed: secret seed of the first layer, the next layers get seed + 1, + 2, ...
+            (a different watermark each); None: a fresh random seed per layer.
+        strength, max_mrms, force: as for :func:`embed_watermark`.
+        options: the rest of :func:`embed_watermark`'s options (bits, message,
+            patch_size, band, scheme, adaptive, tangent).
+
+    Returns:
+        one dict per layer, in layer order, with :func:`embed_watermark`'s fields.
+    """
+    import secrets
+
+    from meshmark.files import FileSet
+    from meshmark.watermark import prepare_mark
+
+    if strength is not None and max_mrms is not None:
+        raise ParameterError("give a strength or max_mrms, not both")
+    ids = _layer_ids(ms)
+    if not ids:
+        raise MeshError("embed_watermark_all_layers: the MeshSet is empty (load a mesh first)")
+    folder = Path(key_dir)
+    if not folder.is_dir():
+        raise FileError(f"cannot write the keys: folder {folder} does not exist")
+    files = FileSet(force=force)
+    paths: dict[int, Path] = {}
+    for i in ids:  # before the (expensive) embeddings
+        paths[i] = folder / layer_key_name(ms.mesh(i).label(), i)
+        files.check(paths[i])
+    folded = [p.name.casefold() for p in paths.values()]
+    if len(set(folded)) < len(folded):
+        twice = next(p for p in paths.values() if folded.count(p.name.casefold()) > 1)
+        raise FileError(f"two layers would write the key {twice} (give them other labels)")
+    budget = None
+    if max_mrms is not None:
+        from meshlab_filters.budget import mrms_budget
+
+        budget = mrms_budget(max_mrms)
+    if options.get("adaptive") is False:
+        options["adaptive"] = None
+    marked = []
+    for n, i in enumerate(ids):
+        V, F = mesh_to_arrays(ms.mesh(i))
+        layer_seed = secrets.randbelow(2**31) if seed is None else int(seed) + n
+        prepared = prepare_mark(V, F, seed=layer_seed, **options)
+        mrms = None
+        if budget is not None:
+            strength_i, mrms = budget(prepared)
+        else:
+            strength_i = defaults.DEFAULT_STRENGTH if strength is None else strength
+        V_w, key = prepared.apply(strength_i)
+        marked.append((i, F, V_w, key, mrms))
+    added: list[int] = []
+    with files:
+        for i, _, _, key, _ in marked:
+            files.add_bytes(paths[i], key.to_json())
+        files.commit()
+        try:
+            for i, F, V_w, _, _ in marked:
+                mesh = ms.mesh(i)
+                ms.add_mesh(arrays_to_mesh(V_w, F, like=mesh),
+                            mesh_name=f"{mesh.label() or 'mesh'} (watermarked)",
+                            set_as_current=True)
+                added.append(int(ms.current_mesh_id()))
+        except BaseException:  # the keys go (FileSet), and so do the layers added so far
+            for layer in reversed(added):
+                ms.set_current_mesh(layer)
+                ms.delete_current_mesh()
+            raise
+    return [_embed_info(key, layer, i, paths[i], mrms)
+            for (i, _, _, key, mrms), layer in zip(marked, added, strict=True)]
 
 
 def verify_watermark(ms: pymeshlab.MeshSet, *, original_id: int, suspect_id: int,

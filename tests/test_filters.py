@@ -17,7 +17,7 @@ from meshlab_filters.filters import (
     verify_watermark,
 )
 from meshlab_filters.io import load_mesh
-from meshmark.errors import KeyFormatError, MeshError, MeshmarkError
+from meshmark.errors import KeyFormatError, MeshError, MeshmarkError, PayloadError
 
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
 
@@ -163,3 +163,37 @@ def test_verify_reports_missing_key_and_unknown_layer(embedded, tmp_path: Path) 
                          key_path=tmp_path / "missing.json")
     with pytest.raises(MeshError, match="no mesh with id 99"):
         verify_watermark(ms, original_id=0, suspect_id=99, key_path=key_path)
+
+
+def test_embed_watermark_all_layers_one_key_each_all_or_nothing(tmp_path: Path) -> None:
+    from meshlab_filters.filters import embed_watermark_all_layers
+
+    from .conftest import grid_mesh
+
+    ms = pymeshlab.MeshSet()
+    for n, label in ((30, "dome.obj"), (20, "wave.ply")):
+        V, F = grid_mesh(n, seed=n)
+        ms.add_mesh(arrays_to_mesh(V, F), mesh_name=label)
+    fast = dict(patch_size=100, bits=16)
+    # all or nothing: a foreign key file for the second layer stops it before any work
+    (tmp_path / "wave.key.json").write_text("{}")
+    with pytest.raises(MeshmarkError, match="exists"):
+        embed_watermark_all_layers(ms, key_dir=tmp_path, seed=3, **fast)
+    assert ms.mesh_number() == 2 and not (tmp_path / "dome.key.json").exists()
+    # the second layer (400 vertices) is too small for 60 bits, the first (900) is not:
+    # it fails after the first is marked, and still nothing is written or added
+    with pytest.raises(PayloadError):
+        embed_watermark_all_layers(ms, key_dir=tmp_path, seed=3, force=True,
+                                   patch_size=100, bits=60)
+    assert ms.mesh_number() == 2 and not (tmp_path / "dome.key.json").exists()
+    assert (tmp_path / "wave.key.json").read_text() == "{}"
+
+    infos = embed_watermark_all_layers(ms, key_dir=tmp_path, seed=3, force=True, **fast)
+    assert [Path(i["key_path"]).name for i in infos] == ["dome.key.json", "wave.key.json"]
+    assert [i["original_id"] for i in infos] == [0, 1] and ms.mesh_number() == 4
+    assert infos[0]["seed"] != infos[1]["seed"]
+    for info in infos:  # each layer carries its own key's mark, not the other's
+        res = verify_watermark(ms, original_id=info["original_id"],
+                               suspect_id=info["layer_id"], key_path=info["key_path"])
+        assert res["present"], res
+        assert ms.mesh(info["layer_id"]).label().endswith("(watermarked)")
