@@ -7,6 +7,7 @@ scripts may call them directly (see docs/BLENDER.md)::
 
     from bl_ext.user_default.meshmark import api     # installed extension
     result = api.embed_object(obj, key_path="/tmp/suzanne.key.json", seed=7)
+    results = api.embed_objects(bpy.context.selected_objects, key_dir="/tmp/keys")
     verdict = api.verify_object(suspect, key_path="/tmp/suzanne.key.json")
 """
 
@@ -129,6 +130,25 @@ def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int = 0,
                     f"{path} already exists: choose another key file or enable Overwrite"
                 )
     V, F = meshdata.mesh_to_arrays(mesh)
+    kwargs = _embed_options(seed, bits, message, patch_size, band, scheme, tangential)
+
+    def apply_to_object(outcome: Any) -> bpy.types.Object | None:
+        return _mark_object(obj, mesh, outcome.V_w, key_file, original_file,
+                            keep_original_object, scene)
+
+    outcome = usecases.embed_and_save(
+        V, F, key_path=key_file,
+        outputs=[usecases.Output(original_file,
+                                 lambda _V_w: formats.mesh_writer(V, F, original_file))],
+        strength=strength if strength is not None and strength > 0 else None,
+        force=overwrite, after=apply_to_object, progress=progress, **kwargs)
+    return _result(obj, V, F, outcome.V_w, outcome.key, key_file, original_file,
+                   outcome.after)
+
+
+def _embed_options(seed: int, bits: int, message: str | None, patch_size: int, band: float,
+                   scheme: str, tangential: bool) -> dict[str, Any]:
+    """The core's embed keyword arguments of the add-on's settings."""
     kwargs: dict[str, Any] = dict(seed=int(seed), patch_size=int(patch_size),
                                   band=float(band), scheme=scheme)
     if message:
@@ -137,31 +157,116 @@ def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int = 0,
         kwargs["bits"] = int(bits)
     if not tangential and scheme == "meshmark":
         kwargs["tangent"] = 0.0
+    return kwargs
 
-    def apply_to_object(outcome: Any) -> bpy.types.Object | None:
-        kept = None
-        if keep_original_object:
-            kept = _keep_original_object(obj, scene or bpy.context.scene)
-        meshdata.set_positions(mesh, np.asarray(outcome.V_w, dtype=np.float64))
-        obj[PROP_KEY] = key_file
-        obj[PROP_ORIGINAL_FILE] = str(original_file)
-        if kept is not None:
-            obj[PROP_ORIGINAL_OBJECT] = kept.name
-        return kept
 
-    outcome = usecases.embed_and_save(
-        V, F, key_path=key_file,
-        outputs=[usecases.Output(original_file,
-                                 lambda _V_w: formats.mesh_writer(V, F, original_file))],
-        strength=strength if strength is not None and strength > 0 else None,
-        force=overwrite, after=apply_to_object, progress=progress, **kwargs)
-    V_w, kept = outcome.V_w, outcome.after
+def _mark_object(obj: bpy.types.Object, mesh: bpy.types.Mesh, V_w: np.ndarray, key_file: str,
+                 original_file: Path, keep_original_object: bool,
+                 scene: bpy.types.Scene | None) -> bpy.types.Object | None:
+    """Move ``obj``'s vertices to V_w (m, 3) and record its key and original on it;
+    returns the hidden copy of the original (``keep_original_object``) or None."""
+    kept = None
+    if keep_original_object:
+        kept = _keep_original_object(obj, scene or bpy.context.scene)
+    meshdata.set_positions(mesh, np.asarray(V_w, dtype=np.float64))
+    obj[PROP_KEY] = key_file
+    obj[PROP_ORIGINAL_FILE] = str(original_file)
+    if kept is not None:
+        obj[PROP_ORIGINAL_OBJECT] = kept.name
+    return kept
+
+
+def _result(obj: bpy.types.Object, V: np.ndarray, F: np.ndarray, V_w: np.ndarray, key: Any,
+            key_file: str, original_file: Path, kept: bpy.types.Object | None) -> EmbedResult:
     return EmbedResult(
         object_name=obj.name, key_path=key_file, original_path=str(original_file),
         original_object=kept.name if kept is not None else None,
-        n_vertices=len(V), n_triangles=len(F), bits=int(getattr(outcome.key, "bits", 0) or 0),
-        max_displacement=float(np.abs(V_w - V).max()) if len(V) else 0.0, key=outcome.key,
+        n_vertices=len(V), n_triangles=len(F), bits=int(getattr(key, "bits", 0) or 0),
+        max_displacement=float(np.abs(V_w - V).max()) if len(V) else 0.0, key=key,
     )
+
+
+def embed_objects(objects: list[bpy.types.Object], *, key_dir: str, seed: int = 0,
+                  bits: int = DEFAULTS.DEFAULT_BITS, message: str | None = None,
+                  strength: float | None = None, patch_size: int = DEFAULTS.DEFAULT_PATCH_SIZE,
+                  band: float = DEFAULTS.DEFAULT_BAND, scheme: str = DEFAULTS.DEFAULT_SCHEME,
+                  tangential: bool = True, keep_original_object: bool = False,
+                  overwrite: bool = False, scene: bpy.types.Scene | None = None,
+                  progress: Progress | None = None) -> list[EmbedResult]:
+    """Watermark several mesh objects at once, each with its own key, all or nothing.
+
+    Object ``NAME`` gets the key ``key_dir/NAME.meshmark.json`` and its original
+    ``key_dir/NAME.meshmark.original.obj`` (names cleaned as ``default_key_path`` does),
+    and the seed ``seed + i`` (i: its place in ``objects``), so that every object
+    carries another watermark. Every object and target is checked first; the marks are
+    computed, then every file is written through one ``meshmark.files.FileSet``, and
+    the objects are changed only after that: a failure anywhere leaves no file and no
+    object changed. Other options as for :func:`embed_object`.
+    """
+    watermark, files_mod, formats = (core_module("watermark"), core_module("files"),
+                                     core_module("formats"))
+    folder = resolve_path(key_dir)
+    if not folder or not Path(folder).is_dir():
+        raise meshdata.not_usable(f"Key folder not found: {key_dir or '(not set)'}")
+    if not objects:
+        raise meshdata.not_usable("Select at least one mesh object")
+    files = files_mod.FileSet(force=overwrite)
+    plans, meshes, names = [], {}, set()
+    for i, obj in enumerate(objects):  # every check before the first (slow) embedding
+        mesh = meshdata.check_mesh_object(obj)
+        if mesh.name in meshes:
+            raise meshdata.not_usable(f"'{obj.name}' and '{meshes[mesh.name]}' share one mesh: "
+                                      "make it single-user to mark them separately")
+        meshes[mesh.name] = obj.name
+        stem = bpy.path.clean_name(obj.name)
+        if stem.casefold() in names:
+            raise meshdata.not_usable(f"Two objects would share the key {stem}.meshmark.json")
+        names.add(stem.casefold())
+        key_file = str(Path(folder) / f"{stem}.meshmark.json")
+        original_file = original_path_for_key(key_file)
+        for path in (Path(key_file), original_file):
+            if path.exists() and not overwrite:
+                raise meshdata.not_usable(
+                    f"{path} already exists: choose another key folder or enable Overwrite")
+            files.check(path)
+        plans.append((obj, mesh, key_file, original_file,
+                      _embed_options(seed + i, bits, message, patch_size, band, scheme,
+                                     tangential)))
+    marks = []
+    for obj, mesh, key_file, original_file, kwargs in plans:
+        V, F = meshdata.mesh_to_arrays(mesh)
+        prepared = watermark.prepare_mark(V, F, progress=progress, **kwargs)
+        V_w, key = prepared.apply(strength if strength else DEFAULTS.DEFAULT_STRENGTH)
+        marks.append((obj, mesh, key_file, original_file, V, F, V_w, key))
+    results: list[EmbedResult] = []
+    with files:
+        for _, _, key_file, original_file, V, F, _, key in marks:
+            files.add(original_file, formats.mesh_writer(V, F, original_file))
+            files.add_bytes(key_file, key.to_json())
+        files.commit()
+        # (object, mesh, positions before, custom properties before, kept copy)
+        changed: list[list[Any]] = []
+        try:
+            for obj, mesh, key_file, original_file, V, F, V_w, key in marks:
+                props = {k: obj[k] for k in (PROP_KEY, PROP_ORIGINAL_FILE,
+                                             PROP_ORIGINAL_OBJECT) if k in obj}
+                changed.append([obj, mesh, meshdata.mesh_positions(mesh), props, None])
+                kept = _mark_object(obj, mesh, V_w, key_file, original_file,
+                                    keep_original_object, scene)
+                changed[-1][4] = kept
+                results.append(_result(obj, V, F, V_w, key, key_file, original_file, kept))
+        except BaseException:  # the files go (FileSet); put the objects back as they were
+            for obj, mesh, V_before, props, kept in reversed(changed):
+                meshdata.set_positions(mesh, V_before)
+                for k in (PROP_KEY, PROP_ORIGINAL_FILE, PROP_ORIGINAL_OBJECT):
+                    if k in props:
+                        obj[k] = props[k]
+                    elif k in obj:
+                        del obj[k]
+                if kept is not None:
+                    bpy.data.objects.remove(kept)
+            raise
+    return results
 
 
 def find_original(suspect: bpy.types.Object | None, key_file: str, *,

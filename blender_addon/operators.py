@@ -10,9 +10,10 @@ panels edit.
 import math
 import sys
 import traceback
+from pathlib import Path
 
 import bpy
-from bpy.props import StringProperty
+from bpy.props import BoolProperty, StringProperty
 from bpy.types import Operator
 
 from . import api, meshdata
@@ -94,35 +95,69 @@ class MESHMARK_OT_embed(Operator):
             name="Object", default="",
             description="Name of the mesh object to watermark (empty: the active object)",
         ),
+        "all_selected": BoolProperty(
+            name="All Selected", default=False,
+            description="Watermark every selected mesh object, each with its own key "
+                        "(<object name>.meshmark.json in the key folder), in one undo step; "
+                        "if one fails, none is changed",
+        ),
+        "key_dir": StringProperty(
+            name="Key Folder", default="", subtype="DIR_PATH",
+            description="With All Selected: folder for the keys and originals (empty: the "
+                        "key file's folder, else next to the .blend file)",
+        ),
     }
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
         return context.scene is not None
 
+    def _options(self, context: bpy.types.Context) -> dict:
+        """The embedding options shared by one object and all selected ones."""
+        use_message = _setting(self, context, "use_message")
+        return dict(
+            seed=_setting(self, context, "seed"),
+            bits=_setting(self, context, "bits"),
+            message=_setting(self, context, "message") if use_message else None,
+            strength=_setting(self, context, "strength") or None,
+            patch_size=_setting(self, context, "patch_size"),
+            band=_setting(self, context, "band"),
+            scheme=_setting(self, context, "scheme"),
+            tangential=_setting(self, context, "tangential"),
+            keep_original_object=_setting(self, context, "keep_original_object"),
+            overwrite=_setting(self, context, "overwrite"),
+            scene=context.scene,
+        )
+
+    def _embed_selected(self, context: bpy.types.Context) -> set[str]:
+        """``all_selected``: every selected mesh object, one key each (one undo step: one
+        operator call)."""
+        try:
+            objects = [o for o in context.selected_objects if o.type == "MESH"]
+            key_path = _setting(self, context, "key_path")
+            key_dir = self.key_dir or (str(Path(api.resolve_path(key_path)).parent)
+                                       if key_path else ("//" if bpy.data.filepath else ""))
+            with _Progress(context.window_manager) as progress:
+                results = api.embed_objects(objects, key_dir=key_dir, progress=progress,
+                                            **self._options(context))
+        except Exception as exc:  # noqa: BLE001 - every failure becomes a report
+            return _report_failure(self, exc, "embed")
+        context.scene.meshmark.result_valid = False
+        self.report({"INFO"}, f"Watermarked {len(results)} objects "
+                              f"({', '.join(r.object_name for r in results)}); keys in "
+                              f"{Path(results[0].key_path).parent}")
+        return {"FINISHED"}
+
     def execute(self, context: bpy.types.Context) -> set[str]:
+        if self.all_selected:
+            return self._embed_selected(context)
         try:
             obj = _object(context, self.object_name, context.active_object)
             meshdata.check_mesh_object(obj)
             key_path = _setting(self, context, "key_path") or api.default_key_path(obj)
-            use_message = _setting(self, context, "use_message")
             with _Progress(context.window_manager) as progress:
-                result = api.embed_object(
-                    obj,
-                    key_path=key_path,
-                    seed=_setting(self, context, "seed"),
-                    bits=_setting(self, context, "bits"),
-                    message=_setting(self, context, "message") if use_message else None,
-                    strength=_setting(self, context, "strength") or None,
-                    patch_size=_setting(self, context, "patch_size"),
-                    band=_setting(self, context, "band"),
-                    scheme=_setting(self, context, "scheme"),
-                    tangential=_setting(self, context, "tangential"),
-                    keep_original_object=_setting(self, context, "keep_original_object"),
-                    overwrite=_setting(self, context, "overwrite"),
-                    scene=context.scene,
-                    progress=progress,
-                )
+                result = api.embed_object(obj, key_path=key_path, progress=progress,
+                                          **self._options(context))
         except Exception as exc:  # noqa: BLE001 - every failure becomes a report
             return _report_failure(self, exc, "embed")
         settings = context.scene.meshmark

@@ -44,6 +44,11 @@ class MESHMARK_PT_embed(_WatermarkPanel, Panel):
         row.scale_y = 1.4
         row.enabled = obj is not None and obj.type == "MESH"
         row.operator("meshmark.embed", icon="LOCKED")
+        selected = [o for o in context.selected_objects if o.type == "MESH"]
+        if len(selected) > 1:  # one key each, next to the key file (or the .blend file)
+            op = layout.operator("meshmark.embed", icon="LOCKED",
+                                 text=f"Embed All {len(selected)} Selected")
+            op.all_selected = True
         if obj is None or obj.type != "MESH":
             layout.label(text="Select a mesh object", icon="INFO")
         elif obj.get(api.PROP_KEY):

@@ -263,6 +263,23 @@ def test_undo_after_embed_restores_original_positions_headless(undo) -> None:
 
 
 @needs_bpy
+def test_embed_all_selected_one_key_each_one_undo_step_all_or_nothing(tmp_path: Path) -> None:
+    r = run_case("selected", tmp_path)
+    # a key in the way of the second object: nothing written, nothing moved
+    assert r["blocked"]["error"] and "already exists" in r["blocked"]["error"]
+    assert not r["blocked_wrote_a"] and r["blocked_moved"] == 0.0
+    assert r["embed"]["error"] is None, r["embed"]
+    assert r["keys"] == {"Monkey A": True, "Monkey B": True}
+    assert r["originals"] == {"Monkey A": True, "Monkey B": True}
+    assert r["seeds"] == {"Monkey A": 5, "Monkey B": 6}  # another watermark each
+    assert r["moved"]["Monkey A"] > 0 and r["moved"]["Monkey B"] > 0
+    assert r["moved"]["Unselected"] == 0.0
+    assert all(v["present"] for v in r["verdicts"].values()), r["verdicts"]
+    assert r["undo"]["error"] is None
+    assert r["restored_max_diff"] == {"Monkey A": 0.0, "Monkey B": 0.0}
+
+
+@needs_bpy
 def test_script_operator_call_without_undo_argument_leaves_no_undo_step(undo) -> None:
     # Documents the bpy behaviour that docs/BLENDER.md tells script authors about.
     r = undo
@@ -296,6 +313,10 @@ def test_panels_draw_without_error_in_every_state(tmp_path: Path) -> None:
     advanced = [e[1] for e in states["mesh_active"]["MESHMARK_PT_embed_advanced"]
                 if e[0] == "prop"]
     assert advanced == ["band", "scheme", "tangential"]
+    buttons = [e for e in states["two_selected"]["MESHMARK_PT_embed"] if e[0] == "operator"]
+    assert len(buttons) == 2  # Embed, and Embed All 2 Selected
+    single = [e for e in states["mesh_active"]["MESHMARK_PT_embed"] if e[0] == "operator"]
+    assert len(single) == 1
 
 
 @needs_bpy

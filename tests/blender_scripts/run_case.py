@@ -225,6 +225,54 @@ def case_suzanne(out: Path, args: list[str]) -> dict[str, Any]:
     }
 
 
+def case_selected(out: Path, args: list[str]) -> dict[str, Any]:
+    """meshmark.embed(all_selected=True): every selected mesh object, one key each, one
+    undo step; all or nothing when one of them cannot be written."""
+    fresh_scene()
+    register_from_repo()
+    from blender_addon import api
+
+    a = make_suzanne(subdivisions=1)
+    a.name = "Monkey A"
+    b = make_suzanne(subdivisions=1)
+    b.name = "Monkey B"
+    b.location = (4.0, 0.0, 0.0)
+    c = make_suzanne(subdivisions=0)
+    c.name = "Unselected"
+    bpy.ops.object.empty_add()  # a selected non-mesh object is left out
+    empty = bpy.context.active_object
+    for obj in bpy.data.objects:
+        obj.select_set(obj in (a, b, empty))
+    V0 = {o.name: positions(o) for o in (a, b, c)}
+    res: dict[str, Any] = {}
+    keys = {o.name: out / f"{bpy.path.clean_name(o.name)}.meshmark.json" for o in (a, b)}
+    # all or nothing: a key that is in the way of the second object stops both
+    keys["Monkey B"].write_text("{}")
+    res["blocked"] = call_op(bpy.ops.meshmark.embed, all_selected=True, key_dir=str(out),
+                             patch_size=300)
+    res["blocked_wrote_a"] = keys["Monkey A"].exists()
+    res["blocked_moved"] = float(max(np.abs(positions(o) - V0[o.name]).max() for o in (a, b)))
+    keys["Monkey B"].unlink()
+
+    res["push"] = sorted(bpy.ops.ed.undo_push(message="before meshmark"))
+    res["embed"] = call_op(lambda **kw: bpy.ops.meshmark.embed("EXEC_DEFAULT", True, **kw),
+                           all_selected=True, key_dir=str(out), patch_size=300, seed=5)
+    res["keys"] = {n: k.is_file() for n, k in keys.items()}
+    res["originals"] = {n: api.original_path_for_key(k).is_file() for n, k in keys.items()}
+    res["seeds"] = {n: json.loads(k.read_text())["seed"] for n, k in keys.items()
+                    if k.is_file()}
+    res["moved"] = {n: float(np.abs(positions(bpy.data.objects[n]) - V0[n]).max())
+                    for n in V0}
+    res["verdicts"] = {}
+    for n, k in keys.items():
+        r = api.verify_object(bpy.data.objects[n], key_path=str(k))
+        res["verdicts"][n] = {"present": bool(r.present), "rule": r.decision_rule}
+    res["undo"] = call_op(bpy.ops.ed.undo)  # one step takes back both objects
+    res["restored_max_diff"] = {n: float(np.abs(positions(bpy.data.objects[n]) - V0[n]).max())
+                                for n in ("Monkey A", "Monkey B")}
+    return res
+
+
 def case_undo(out: Path, args: list[str]) -> dict[str, Any]:
     """Headless undo/redo of meshmark.embed.
 
@@ -462,6 +510,10 @@ def case_draw(out: Path, args: list[str]) -> dict[str, Any]:
     draw_all("with_result")
     settings.result_present = False
     draw_all("absent_result")
+    first = bpy.context.active_object
+    bpy.ops.mesh.primitive_monkey_add(location=(3.0, 0.0, 0.0))
+    first.select_set(True)
+    draw_all("two_selected")
     return states
 
 
