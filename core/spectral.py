@@ -15,11 +15,16 @@ command line), so SPEC §2 asks for:
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse
 from scipy.sparse.csgraph import connected_components
+
+from .parallel import ordered_map, single_blas_thread, solve_workers
+from .partition import local_laplacian
 
 # Relative eigenvalue gap (to the Gershgorin bound 2·max degree) below which two
 # eigenvalues count as repeated. Eigenvector error grows like eps·‖L‖/gap, so 1e-6 keeps
@@ -84,25 +89,58 @@ def canonical_signs(B: np.ndarray, V_local: np.ndarray) -> np.ndarray:
     return B * sign
 
 
-def band_basis(L: np.ndarray, V_local: np.ndarray, start: int, count: int | None) -> BandBasis:
+# Which LAPACK path computes a sub-mesh's eigenpairs: "auto" (partial solve when the band
+# needs at most PARTIAL_MAX_FRACTION of the spectrum, else the full one), "partial"
+# (scipy ``eigh(subset_by_index=…, driver="evr")``) or "full" (numpy ``eigh``). Module
+# level so that a test can force either solver through embed and verify.
+SOLVER = "auto"
+# Above this fraction of the spectrum the partial solver has to back-transform nearly
+# every vector and loses its edge over the full one (dsyevr's cost grows with the count
+# of vectors asked for), and the full-spectrum baselines need everything anyway.
+PARTIAL_MAX_FRACTION = 0.5
+
+
+def lowest_eigenpairs(L: np.ndarray, count: int, solver: str | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The ``count`` lowest eigenpairs of symmetric L (n, n), ascending.
+
+    Returns (eigenvalues (c,), vectors (n, c)) with c = min(count, n). The partial path
+    (LAPACK dsyevr through scipy) skips the back-transformation of the vectors not asked
+    for; it was given up once because its OpenBLAS spin-waited under load (1–2.4 s instead
+    of 21 ms per 500×500 solve): callers now hold the BLAS to one thread per solve
+    (``parallel.single_blas_thread``), which removes the spinning, not the solver.
+    """
+    n = len(L)
+    count = min(count, n)
+    solver = SOLVER if solver is None else solver
+    if solver not in ("auto", "partial", "full"):
+        raise ValueError(f"unknown eigen-solver {solver!r}")
+    partial = solver == "partial" or (solver == "auto" and count <= PARTIAL_MAX_FRACTION * n)
+    if not partial or count >= n:
+        lam, B = np.linalg.eigh(L)
+        return lam[:count], B[:, :count]
+    return scipy.linalg.eigh(L, subset_by_index=[0, count - 1], driver="evr",
+                             check_finite=False)
+
+
+def band_basis(L: np.ndarray, V_local: np.ndarray, start: int, count: int | None,
+               solver: str | None = None) -> BandBasis:
     """Band of a sub-mesh: ``count`` usable eigenvectors from the ``start``-th usable one.
 
     L: (n, n) combinatorial Laplacian; V_local: (n, 3) original positions (for signs).
     count=None takes every usable eigenvector from ``start`` on (the full-spectrum
-    baselines).
+    baselines: a full solve). solver: see ``SOLVER`` (None = the module's setting).
     """
-    # numpy's full solver on purpose: scipy's partial one (dsyevx) is 1.6x faster on an
-    # idle machine, but its bundled OpenBLAS busy-waits when the cores are shared and was
-    # measured 30-50x slower then (1 s instead of 20 ms at n = 500).
-    eigenvalues, vectors = np.linalg.eigh(L)
-    n = len(eigenvalues)
+    n = len(L)
     # The band is chosen among the lowest `want` pairs only (the last of them never
     # qualifies: its upper gap is not looked at), so that the choice does not depend on
-    # how much of the spectrum a solver returned.
+    # how much of the spectrum a solver returned: the partial and the full solve pick the
+    # same positions, and a re-solve with more pairs is made only when the band is short.
     want = n if count is None else min(n, start + count + null_space_size(L) + SUBSET_MARGIN)
     while True:
+        eigenvalues, vectors = lowest_eigenpairs(L, want, "full" if count is None else solver)
         partial = want < n
-        positions = np.flatnonzero(usable_spectrum(eigenvalues[:want], L, partial))[start:]
+        positions = np.flatnonzero(usable_spectrum(eigenvalues, L, partial))[start:]
         if count is None or len(positions) >= count or not partial:
             break
         want = min(n, 2 * want)  # many repeated eigenvalues here: look further up
@@ -110,6 +148,47 @@ def band_basis(L: np.ndarray, V_local: np.ndarray, start: int, count: int | None
         positions = positions[:count]
     B = canonical_signs(vectors[:, positions], V_local)
     return BandBasis(B=B, eigenvalues=eigenvalues[positions], positions=positions)
+
+
+def band_size_bound(n: int, start: int, count: int | None) -> int | None:
+    """Upper bound of a sub-mesh's band size before solving (None: not known beforehand).
+
+    ``band_basis`` returns exactly this many vectors unless repeated eigenvalues leave too
+    few usable ones; at least one eigenvalue (the constant vector's) is never usable.
+    """
+    if count is None:
+        return None
+    return max(0, min(count, n - 1 - start))
+
+
+def submesh_bands(V: np.ndarray, vertices: Sequence[np.ndarray], edges: Sequence[np.ndarray],
+                  start: int, counts: Sequence[int | None], *, jobs: int | None = None,
+                  progress: Callable[[int, int], None] | None = None
+                  ) -> Iterator[tuple[BandBasis, float]]:
+    """Yield (band basis, band checksum) of every sub-mesh, in sub-mesh order.
+
+    V: (m, 3) original positions; vertices[p] (n_p,) and edges[p] (e_p, 2): global vertex
+    indices of sub-mesh p and of its inner edges; counts[p]: its band size (None = to the
+    top of the spectrum). The solves run on ``jobs`` threads (None = all cores), each on
+    one BLAS thread; at most 2·jobs bases are held ahead of the consumer, so a consumer
+    that drops each basis after use keeps O(jobs · n_p²) memory. The BLAS limit holds
+    while the iteration runs and is restored when it ends or is closed.
+    progress(done, total) is called from the consumer's thread.
+    """
+    P = len(vertices)
+    workers = solve_workers(jobs)
+
+    def one(p: int) -> tuple[BandBasis, float]:
+        L = local_laplacian(vertices[p], edges[p])
+        V_local = V[vertices[p]]
+        basis = band_basis(L, V_local, start, counts[p])
+        return basis, band_checksum(basis, V_local)
+
+    with single_blas_thread():
+        for p, item in enumerate(ordered_map(one, P, workers)):
+            if progress is not None:
+                progress(p + 1, P)
+            yield item
 
 
 def band_checksum(basis: BandBasis, V_local: np.ndarray) -> float:

@@ -12,7 +12,8 @@ V_W = V + α B_band W_d (1,1,1); ``tests/test_paper_steps.py`` checks the two ag
 from __future__ import annotations
 
 import datetime as _dt
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import closing
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,9 +34,9 @@ from .mesh import (
     validate_mesh,
     vertex_normals,
 )
-from .partition import local_laplacian, partition_vertices, submesh_edges, submesh_vertices
+from .partition import partition_vertices, submesh_edges, submesh_vertices
 from .schemes import Scheme, SlotLayout, band_count, get_scheme, slot_layout
-from .spectral import BandBasis, band_basis, band_checksum
+from .spectral import BandBasis, band_size_bound, submesh_bands
 
 Progress = Callable[[int, int], None]
 
@@ -61,38 +62,65 @@ MIN_TANGENT_WEIGHT = 1e-3
 
 @dataclass
 class SpectralFrame:
-    """The original's partition and band bases, shared by embedding and extraction."""
+    """The original's partition and band bases, shared by embedding and extraction.
+
+    ``bases`` is empty in a streamed frame (``band_stream``), whose bases are computed
+    one sub-mesh at a time and dropped after use; ``checksums`` is then filled as the
+    stream runs.
+    """
 
     labels: np.ndarray               # (m,) int32
     vertices: list[np.ndarray]       # per sub-mesh global vertex indices
     bases: list[BandBasis]
     checksums: np.ndarray            # (P,)
     normals: np.ndarray              # (m, 3) unit normals of the original
+    edges: list[np.ndarray] = field(default_factory=list, repr=False)  # (e_p, 2) per p
+    counts: list[int | None] = field(default_factory=list, repr=False)  # band size asked
 
 
-def spectral_frame(V: np.ndarray, F: np.ndarray, labels: np.ndarray, scheme: Scheme,
-                   band: float, progress: Progress | None = None) -> SpectralFrame:
-    """Band bases of every sub-mesh of the original (V, F) under ``labels``.
+def band_stream(V: np.ndarray, F: np.ndarray, labels: np.ndarray, scheme: Scheme,
+                band: float) -> SpectralFrame:
+    """A frame without its bases: partition, normals, per-sub-mesh edges and band sizes.
 
-    The eigen-decompositions run one after the other: OpenBLAS already uses both cores
-    inside each, and a thread pool on top of it measured 3x slower here.
+    Iterate its bases with ``frame_bases``; ``spectral_frame`` is the materialised form.
     """
     edges = submesh_edges(unique_edges(F), labels)
     verts = submesh_vertices(labels)
-    P = len(verts)
+    counts = [band_count(scheme, len(v), band) for v in verts]
+    return SpectralFrame(labels, verts, [], np.zeros(len(verts)), vertex_normals(V, F),
+                         edges, counts)
 
-    def one(p: int) -> BandBasis:
-        L = local_laplacian(verts[p], edges[p])
-        return band_basis(L, V[verts[p]], scheme.band_start, band_count(scheme, len(verts[p]),
-                                                                          band))
 
-    bases: list[BandBasis] = []
-    for p in range(P):
-        bases.append(one(p))
-        if progress is not None:
-            progress(p + 1, P)
-    checksums = np.array([band_checksum(b, V[v]) for b, v in zip(bases, verts, strict=True)])
-    return SpectralFrame(labels, verts, bases, checksums, vertex_normals(V, F))
+def frame_bases(frame: SpectralFrame, V: np.ndarray, scheme: Scheme, *,
+                jobs: int | None = None, progress: Progress | None = None
+                ) -> Iterator[tuple[int, BandBasis]]:
+    """Yield (p, basis of sub-mesh p) in order, filling ``frame.checksums[p]`` on the way.
+
+    The eigen-solves run on ``jobs`` threads (None = all cores), one BLAS thread each,
+    so the result is bitwise the same for every ``jobs`` (``spectral.submesh_bands``).
+    """
+    bands = submesh_bands(V, frame.vertices, frame.edges, scheme.band_start, frame.counts,
+                          jobs=jobs, progress=progress)
+    with closing(bands):  # restores the BLAS threads even when the consumer stops early
+        for p, (basis, checksum) in enumerate(bands):
+            frame.checksums[p] = checksum
+            yield p, basis
+
+
+def spectral_frame(V: np.ndarray, F: np.ndarray, labels: np.ndarray, scheme: Scheme,
+                   band: float, progress: Progress | None = None, *,
+                   jobs: int | None = None) -> SpectralFrame:
+    """Band bases of every sub-mesh of the original (V, F) under ``labels``, all held.
+
+    Memory: Σ_p n_p × r_p floats (about 8·band·patch_size bytes per vertex). The
+    eigen-solves run on ``jobs`` threads (None = all cores), one BLAS thread each: with
+    a multi-threaded BLAS under one solve at a time, OpenBLAS spin-waited on a shared
+    machine and was 30-50x slower (docs/BENCHMARKS.md).
+    """
+    frame = band_stream(V, F, labels, scheme, band)
+    frame.bases = [b for _, b in frame_bases(frame, V, scheme, jobs=jobs, progress=progress)]
+    frame.edges = []  # O(edges) of memory that nothing needs once the bases are made
+    return frame
 
 
 def _direction(scheme: Scheme, normals: np.ndarray) -> np.ndarray:
@@ -123,8 +151,8 @@ def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BI
           message: str | None = None, strength: float = DEFAULT_STRENGTH,
           patch_size: int = DEFAULT_PATCH_SIZE, band: float = DEFAULT_BAND,
           scheme: str = DEFAULT_SCHEME, adaptive: bool | np.ndarray | None = None,
-          tangent: float | None = None, progress: Progress | None = None
-          ) -> tuple[np.ndarray, Key]:
+          tangent: float | None = None, progress: Progress | None = None,
+          jobs: int | None = None) -> tuple[np.ndarray, Key]:
     """Watermark a mesh. Returns ``(V_w (m,3) float64, key)``; V_w keeps the vertex order.
 
     V: (m, 3) float64 positions; F: (t, 3) int64 triangles.
@@ -139,6 +167,10 @@ def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BI
     tangent: ``meshmark`` scheme only — RMS of the displacement along a keyed tangent field
     relative to the normal one (default ``DEFAULT_TANGENT``; 0 for a purely normal mark).
     progress: called as progress(done, total) over the sub-meshes.
+    jobs: threads for the per-sub-mesh eigen-solves (None = all cores); the result is
+    the same for every value.
+    Memory: each sub-mesh's basis is dropped once its displacement is added (when the
+    band sizes are known before solving: every scheme but the full-spectrum baselines).
     """
     V, F = validate_mesh(V, F)
     sch = get_scheme(scheme)
@@ -167,23 +199,16 @@ def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BI
     k = len(watermark)
 
     labels = partition_vertices(F, len(V), patch_size=patch_size, seed=seed, V_for_fallback=V)
-    frame = spectral_frame(V, F, labels, sch, band, progress)
-    sizes = [b.B.shape[1] for b in frame.bases]
-    if sum(sizes) < k:
-        raise PayloadError(
-            f"the mesh is too small for a {k}-bit payload: its bands hold only {sum(sizes)} "
-            f"coefficients ({int(referenced_mask(F, len(V)).sum())} usable vertices); "
-            "use fewer bits, a larger band or a shorter message"
-        )
+    frame = band_stream(V, F, labels, sch, band)
+    P = len(frame.vertices)
     if adaptive is True:
         adaptive = adaptive_factors(V, F, labels)
     elif adaptive is False:
         adaptive = None
     if adaptive is not None:
         adaptive = np.asarray(adaptive, dtype=np.float64)
-        if adaptive.shape != (len(frame.bases),) or not np.all(adaptive > 0):
+        if adaptive.shape != (P,) or not np.all(adaptive > 0):
             raise MeshmarkError("adaptive strength needs one positive factor per sub-mesh")
-    layout = slot_layout(sch, sizes, k, seed)
     diag = bbox_diagonal(V, referenced_mask(F, len(V)))
     alpha = float(strength) * diag
     direction = _direction(sch, frame.normals)
@@ -192,15 +217,51 @@ def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BI
         tau = tangent_field(frame.normals, seed)
         gain = tangent_gain(tau, referenced_mask(F, len(V)), tangent)
         direction = direction + gain * tau
-
-    V_w = V.copy()
     wm = watermark.astype(np.float64)
-    for p, (verts, basis) in enumerate(zip(frame.vertices, frame.bases, strict=True)):
+
+    def too_small(sizes: list[int]) -> PayloadError:
+        return PayloadError(
+            f"the mesh is too small for a {k}-bit payload: its bands hold only {sum(sizes)} "
+            f"coefficients ({int(referenced_mask(F, len(V)).sum())} usable vertices); "
+            "use fewer bits, a larger band or a shorter message"
+        )
+
+    def displace(V_w: np.ndarray, p: int, basis: BandBasis, layout: SlotLayout) -> None:
         bit, chip = layout.patch(p)
         x = np.where(bit >= 0, chip * wm[np.maximum(bit, 0)], 0.0)
-        field_ = basis.B @ x
         a = alpha * (1.0 if adaptive is None else adaptive[p])
-        V_w[verts] += a * field_[:, None] * direction[verts]
+        V_w[frame.vertices[p]] += a * (basis.B @ x)[:, None] * direction[frame.vertices[p]]
+
+    # Streamed: the slot layout needs every band size before the first displacement, and
+    # the sizes are known before solving except when repeated eigenvalues leave a band
+    # short (or the band runs to the top of the spectrum). So plan with the bounds, add
+    # each sub-mesh's displacement as soon as its basis is made, and drop the basis; a
+    # sub-mesh that turns out short starts the held-bases path below from scratch.
+    V_w: np.ndarray | None = None
+    bounds = [band_size_bound(len(v), sch.band_start, c)
+              for v, c in zip(frame.vertices, frame.counts, strict=True)]
+    planned = None if None in bounds else [int(b or 0) for b in bounds]
+    if planned is not None and sum(planned) >= k:
+        sizes = planned
+        layout = slot_layout(sch, sizes, k, seed)
+        V_w = V.copy()
+        with closing(frame_bases(frame, V, sch, jobs=jobs, progress=progress)) as bases:
+            for p, basis in bases:
+                if basis.B.shape[1] != sizes[p]:
+                    V_w = None
+                    break
+                displace(V_w, p, basis, layout)
+    if V_w is None:  # band sizes known only after the solves: hold every basis
+        held = spectral_frame(V, F, labels, sch, band, progress, jobs=jobs)
+        frame.checksums = held.checksums
+        sizes = [b.B.shape[1] for b in held.bases]
+        if sum(sizes) < k:
+            raise too_small(sizes)
+        layout = slot_layout(sch, sizes, k, seed)
+        V_w = V.copy()
+        for p, basis in enumerate(held.bases):
+            displace(V_w, p, basis, layout)
+        del held
 
     key = Key(
         scheme=sch.name, seed=int(seed), watermark=watermark.astype(np.int8),
@@ -306,17 +367,20 @@ class VerifyResult:
 
 def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray,
            F_suspect: np.ndarray, key: Key, *, threshold: float = DEFAULT_THRESHOLD,
-           progress: Progress | None = None) -> VerifyResult:
+           progress: Progress | None = None, jobs: int | None = None) -> VerifyResult:
     """Is the key's watermark in the suspect mesh? (private: needs the original).
 
     The suspect may have any connectivity, pose and scale: it is registered onto the
     original and resampled on the original's vertices first (``align_suspect``).
+    jobs: threads for the original's eigen-solves (None = all cores; same result for
+    every value). Verify holds every band basis (about 8·band·patch_size bytes per
+    vertex): the extraction reads each one more than once.
     """
     V0, F0 = validate_mesh(V_original, F_original)
     Vs, Fs = validate_mesh(V_suspect, F_suspect)
     check_original(V0, F0, key)
     sch = get_scheme(key.scheme)
-    frame = spectral_frame(V0, F0, key.labels, sch, key.band, progress)
+    frame = spectral_frame(V0, F0, key.labels, sch, key.band, progress, jobs=jobs)
     bad = np.flatnonzero(np.abs(frame.checksums - key.band_checksum) > 1e-6)
     if len(bad):
         raise KeyMismatchError(
