@@ -1,16 +1,33 @@
-"""Embed and verify wall time and peak memory on real meshes (issue: core library).
+"""Embed and verify wall time against the LAPACK floor, peak memory, file I/O (issue 13).
 
-    .venv/bin/python benchmarks/bench_core.py [--models cow stanford-bunny ...] [--scheme S]
+    .venv/bin/python benchmarks/bench_core.py [--models cow stanford-bunny igea igea-sub2]
+        [--jobs 1 2] [--scheme S] [--floor-fraction 1.0]
 
-Each model runs in a fresh child process so that its peak resident memory (ru_maxrss) is
-its own. Prints one Markdown table; the numbers recorded in docs/BENCHMARKS.md come
-from this script. Loading the file is timed separately and not included.
+Each (model, jobs) runs in a fresh child process, so its peak resident memory
+(ru_maxrss) is its own. In the child, in this order:
+
+* load: ``load_mesh`` of the file (s);
+* floor: the eigen-solves embedding cannot avoid — for each sub-mesh (same METIS
+  partition as embed), scipy ``eigh(L, subset_by_index=[0, r], driver="evr")`` with r the
+  band size, on one BLAS thread, summed and divided by the cores this process may use.
+  ``--floor-fraction f`` times every (1/f)-th sub-mesh only and scales the sum up (for
+  the multi-million-vertex models);
+* embed and verify (unattacked copy) with ``jobs`` threads (s), peak RSS after each;
+* save: ``save_mesh_like`` of the watermarked copy (the CLI's writer) into the
+  git-ignored ``benchmarks/.cache`` (s), removed afterwards.
+
+Ratios (embed / floor, verify / floor) are taken inside one child, so that a load change
+between children does not enter them; the 1-minute load average before and after each
+child is printed with it. ``igea-sub2`` / ``igea-sub3`` are igea subdivided twice / three
+times with pymeshlab's ``meshing_surface_subdivision_midpoint`` (threshold 0 %), made once
+and cached as binary PLY in ``benchmarks/.cache``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -19,56 +36,152 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MESHES = ROOT.parent / "shared" / "meshes"
+CACHE = ROOT / "benchmarks" / ".cache"
 MODELS = {
-    "cow": "cow.obj",
-    "stanford-bunny": "stanford-bunny.obj",
-    "venus-original": "venus-original.off",
-    "igea": "igea.ply",
+    "cow": MESHES / "cow.obj",
+    "stanford-bunny": MESHES / "stanford-bunny.obj",
+    "venus-original": MESHES / "venus-original.off",
+    "igea": MESHES / "igea.ply",
+    "igea-sub2": CACHE / "igea-sub2.ply",
+    "igea-sub3": CACHE / "igea-sub3.ply",
 }
+SUBDIVIDED = {"igea-sub2": 2, "igea-sub3": 3}
 
 
-def run_one(name: str, scheme: str) -> dict:
+def model_path(name: str) -> Path:
+    """The model's file; the subdivided igea models are generated on first use."""
+    path = MODELS[name]
+    if name in SUBDIVIDED and not path.exists():
+        import pymeshlab
+
+        CACHE.mkdir(parents=True, exist_ok=True)
+        ms = pymeshlab.MeshSet()
+        ms.load_new_mesh(str(MESHES / "igea.ply"))
+        ms.meshing_surface_subdivision_midpoint(iterations=SUBDIVIDED[name],
+                                                threshold=pymeshlab.PercentageValue(0))
+        tmp = path.with_suffix(".tmp.ply")
+        ms.save_current_mesh(str(tmp), binary=True, save_vertex_normal=False,
+                             save_vertex_color=False, save_face_color=False)
+        tmp.replace(path)
+    return path
+
+
+def cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def peak_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def lapack_floor(V, F, seed: int, scheme: str, fraction: float) -> tuple[float, int]:
+    """(floor s, sub-meshes): the partial band solves on one BLAS thread / cores."""
+    import numpy as np
+    import scipy.linalg
+    from threadpoolctl import threadpool_limits
+
+    from meshmark.mesh import unique_edges
+    from meshmark.partition import (
+        local_laplacian,
+        partition_vertices,
+        submesh_edges,
+        submesh_vertices,
+    )
+    from meshmark.schemes import band_count, get_scheme
+    from meshmark.watermark import DEFAULT_BAND, DEFAULT_PATCH_SIZE
+
+    sch = get_scheme(scheme)
+    labels = partition_vertices(F, len(V), patch_size=DEFAULT_PATCH_SIZE, seed=seed,
+                                V_for_fallback=V)
+    edges = submesh_edges(unique_edges(F), labels)
+    verts = submesh_vertices(labels)
+    step = max(1, int(round(1.0 / fraction)))
+    picked = range(0, len(verts), step)
+    total = 0.0
+    with threadpool_limits(limits=1):
+        for p in picked:
+            L = local_laplacian(verts[p], edges[p])
+            r = band_count(sch, len(L), DEFAULT_BAND)
+            t = time.perf_counter()
+            if r is None or r + 1 >= len(L):  # full-spectrum baselines: the full solve
+                np.linalg.eigh(L)
+            else:
+                scipy.linalg.eigh(L, subset_by_index=[0, r], driver="evr")
+            total += time.perf_counter() - t
+    return total * len(verts) / len(picked) / cores(), len(verts)
+
+
+def run_one(name: str, scheme: str, jobs: int, fraction: float) -> dict:
     import meshmark
-    from meshlab_filters.io import load_mesh
+    from meshlab_filters.io import load_mesh, save_mesh_like
 
+    path = model_path(name)
+    load_before = os.getloadavg()[0]
     t = time.perf_counter()
-    mesh = load_mesh(MESHES / MODELS[name])
+    mesh = load_mesh(path)
     t_load = time.perf_counter() - t
+    floor, P = lapack_floor(mesh.V, mesh.F, 1, scheme, fraction)
     t = time.perf_counter()
-    V_w, key = meshmark.embed(mesh.V, mesh.F, seed=1, scheme=scheme)
+    V_w, key = meshmark.embed(mesh.V, mesh.F, seed=1, scheme=scheme, jobs=jobs)
     t_embed = time.perf_counter() - t
+    peak_embed = peak_mib()
     t = time.perf_counter()
-    r = meshmark.verify(mesh.V, mesh.F, V_w, mesh.F, key)
+    r = meshmark.verify(mesh.V, mesh.F, V_w, mesh.F, key, jobs=jobs)
     t_verify = time.perf_counter() - t
-    peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return {"model": name, "vertices": len(mesh.V), "patches": key.n_patches,
-            "load_s": t_load, "embed_s": t_embed, "verify_s": t_verify,
-            "peak_mib": peak_mib, "correlation": r.correlation}
+    peak_verify = peak_mib()
+    out = CACHE / f"bench-out-{name}{path.suffix}"
+    CACHE.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    save_mesh_like(mesh, V_w, out, force=True)
+    t_save = time.perf_counter() - t
+    size_mb = out.stat().st_size / 1e6
+    out.unlink()
+    assert key.n_patches == P
+    return {"model": name, "vertices": len(mesh.V), "patches": P, "jobs": jobs,
+            "load_s": t_load, "save_s": t_save, "file_mb": size_mb, "floor_s": floor,
+            "embed_s": t_embed, "verify_s": t_verify, "peak_embed_mib": peak_embed,
+            "peak_mib": peak_verify, "correlation": r.correlation, "present": r.present,
+            "load_avg": [load_before, os.getloadavg()[0]]}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--models", nargs="+", default=list(MODELS), choices=list(MODELS))
+    parser.add_argument("--models", nargs="+", default=["cow", "stanford-bunny", "igea"],
+                        choices=list(MODELS))
+    parser.add_argument("--jobs", nargs="+", type=int, default=[cores()],
+                        help="thread counts to run, each in its own child (default: all cores)")
     parser.add_argument("--scheme", default="meshmark")
+    parser.add_argument("--floor-fraction", type=float, default=1.0)
     parser.add_argument("--one", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.one:
-        print(json.dumps(run_one(args.one, args.scheme)))
+        print(json.dumps(run_one(args.one, args.scheme, args.jobs[0], args.floor_fraction)))
         return
     rows = []
     for name in args.models:
-        out = subprocess.run([sys.executable, __file__, "--one", name, "--scheme", args.scheme],
-                             capture_output=True, text=True, check=True)
-        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
-    print(f"scheme {args.scheme}; python {sys.version.split()[0]}")
-    print("| model | vertices | sub-meshes | embed s | verify s | embed s / 1k V | "
-          "verify s / 1k V | peak MiB | corr |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+        model_path(name)  # generate outside the timed child
+        for jobs in args.jobs:
+            cmd = [sys.executable, __file__, "--one", name, "--scheme", args.scheme,
+                   "--jobs", str(jobs), "--floor-fraction", str(args.floor_fraction)]
+            out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+            rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+            print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    print(f"scheme {args.scheme}; python {sys.version.split()[0]}; {cores()} cores; "
+          f"floor fraction {args.floor_fraction}")
+    print("| model | vertices | sub-meshes | jobs | load s | save s | floor s | embed s | "
+          "verify s | embed / floor | verify / floor | peak MiB (embed / verify) | corr | "
+          "load avg (before → after) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        kv = r["vertices"] / 1000.0
-        print(f"| {r['model']} | {r['vertices']:,} | {r['patches']} | {r['embed_s']:.2f} | "
-              f"{r['verify_s']:.2f} | {r['embed_s'] / kv:.3f} | {r['verify_s'] / kv:.3f} | "
-              f"{r['peak_mib']:.0f} | {r['correlation']:.3f} |")
+        print(f"| {r['model']} | {r['vertices']:,} | {r['patches']} | {r['jobs']} | "
+              f"{r['load_s']:.2f} | {r['save_s']:.2f} | {r['floor_s']:.2f} | "
+              f"{r['embed_s']:.2f} | {r['verify_s']:.2f} | "
+              f"{r['embed_s'] / r['floor_s']:.2f}× | {r['verify_s'] / r['floor_s']:.2f}× | "
+              f"{r['peak_embed_mib']:.0f} / {r['peak_mib']:.0f} | {r['correlation']:.3f} | "
+              f"{r['load_avg'][0]:.1f} → {r['load_avg'][1]:.1f} |")
 
 
 if __name__ == "__main__":

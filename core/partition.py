@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from .mesh import adjacency, referenced_mask
 
@@ -115,12 +116,32 @@ def local_laplacian(vertices: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """Dense combinatorial Laplacian L = D − A (n, n) of a sub-mesh (SPEC §2 step 2).
 
     ``vertices`` (n,) global indices (sorted), ``edges`` (e, 2) global indices inside it.
+    Built in place (one n×n array; entries summed over duplicate edges, like a sparse
+    assembly would): the sparse-to-dense route made three n×n arrays per sub-mesh.
     """
     n = len(vertices)
     loc = np.searchsorted(vertices, edges)
-    A = sp.coo_matrix(
-        (np.ones(2 * len(loc)), (np.concatenate([loc[:, 0], loc[:, 1]]),
-                                 np.concatenate([loc[:, 1], loc[:, 0]]))),
-        shape=(n, n),
-    ).toarray()
-    return np.diag(A.sum(axis=1)) - A
+    L = np.zeros((n, n))
+    np.subtract.at(L, (loc[:, 0], loc[:, 1]), 1.0)
+    np.subtract.at(L, (loc[:, 1], loc[:, 0]), 1.0)
+    diag = np.arange(n)
+    L[diag, diag] += (np.bincount(loc[:, 0], minlength=n)
+                      + np.bincount(loc[:, 1], minlength=n)).astype(np.float64)
+    return L
+
+
+def local_components(vertices: np.ndarray, edges: np.ndarray) -> int:
+    """Connected pieces of a sub-mesh (= zero eigenvalues of its Laplacian), from its
+    (e, 2) global edges: a sparse graph walk, not a scan of the dense L."""
+    n = len(vertices)
+    if n == 0:
+        return 0
+    loc = np.searchsorted(vertices, edges)
+    # CSR built directly (rows = first end; the walk is undirected): the COO route
+    # cost as much as the walk itself at n = 500
+    order = np.argsort(loc[:, 0], kind="stable")
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(np.bincount(loc[:, 0], minlength=n), out=indptr[1:])
+    A = sp.csr_matrix((np.ones(len(loc)), loc[order, 1].astype(np.int32), indptr),
+                      shape=(n, n))
+    return int(connected_components(A, directed=False)[0])

@@ -15,8 +15,10 @@ command line), so SPEC §2 asks for:
 
 from __future__ import annotations
 
+import ctypes
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 import scipy.linalg
@@ -24,7 +26,7 @@ import scipy.sparse
 from scipy.sparse.csgraph import connected_components
 
 from .parallel import ordered_map, single_blas_thread, solve_workers
-from .partition import local_laplacian
+from .partition import local_components, local_laplacian
 
 # Relative eigenvalue gap (to the Gershgorin bound 2·max degree) below which two
 # eigenvalues count as repeated. Eigenvector error grows like eps·‖L‖/gap, so 1e-6 keeps
@@ -57,17 +59,18 @@ def null_space_size(L: np.ndarray) -> int:
     return int(connected_components(scipy.sparse.csr_matrix(L), directed=False)[0])
 
 
-def usable_spectrum(eigenvalues: np.ndarray, L: np.ndarray, partial: bool = False
-                    ) -> np.ndarray:
+def usable_spectrum(eigenvalues: np.ndarray, L: np.ndarray, partial: bool = False, *,
+                    null: int | None = None) -> np.ndarray:
     """(len(eigenvalues),) bool: eigenpairs that may carry a watermark.
 
     False for the null space (as many as the sub-mesh has connected pieces) and for
     any eigenvalue closer than ``REPEATED_GAP`` (relative) to a neighbour. ``partial``:
     the eigenvalues are only the lowest part of the spectrum, so the last one, whose
-    upper neighbour is unknown, is not usable either.
+    upper neighbour is unknown, is not usable either. null: the null-space size when
+    already known (else counted from L).
     """
     ok = np.ones(len(eigenvalues), dtype=bool)
-    ok[: null_space_size(L)] = False
+    ok[: null_space_size(L) if null is None else null] = False
     scale = max(2.0 * float(np.max(np.diag(L))), 1.0)
     gaps = np.diff(eigenvalues) < REPEATED_GAP * scale
     ok[1:][gaps] = False
@@ -100,6 +103,73 @@ SOLVER = "auto"
 PARTIAL_MAX_FRACTION = 0.5
 
 
+@cache
+def _dsyevr() -> Callable[..., None] | None:
+    """LAPACK dsyevr from ``scipy.linalg.cython_lapack``, callable without the GIL.
+
+    scipy.linalg.eigh holds the GIL for the whole LAPACK call (measured: a thread waiting
+    for the GIL was held up for the full 150–500 ms of each 500×500 solve, whereas numpy's
+    eigh releases it), so a thread pool of scipy solves runs one solve at a time. The same
+    routine of the same library, called through ctypes (which drops the GIL during a
+    foreign call), runs side by side. cython_lapack is scipy's public C-level LAPACK
+    (the capsule holds a plain C function with LP64 ``int``). None when unavailable: the
+    partial solve then goes through scipy.linalg.eigh (same routine, GIL held).
+    """
+    try:
+        from scipy.linalg import cython_lapack
+
+        capsule = cython_lapack.__pyx_capi__["dsyevr"]
+        get_name = ctypes.pythonapi["PyCapsule_GetName"]  # [] makes private copies
+        get_name.restype, get_name.argtypes = ctypes.c_char_p, [ctypes.py_object]
+        get_pointer = ctypes.pythonapi["PyCapsule_GetPointer"]
+        get_pointer.restype = ctypes.c_void_p
+        get_pointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
+        address = get_pointer(capsule, get_name(capsule))
+    except (ImportError, KeyError, AttributeError, TypeError, ValueError):
+        return None
+    if not address:
+        return None
+    return ctypes.CFUNCTYPE(None, *([ctypes.c_void_p] * 21))(address)
+
+
+def _partial_evr(L: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``count`` lowest eigenpairs of symmetric L (n, n) by dsyevr, range 'I'.
+
+    Returns (eigenvalues (count,), vectors (n, count) Fortran-ordered). The arguments are
+    those of ``scipy.linalg.eigh(L, subset_by_index=[0, count − 1], driver="evr")``
+    (lower triangle, abstol 0, optimal workspace from a query), so both give the same
+    numbers; ``tests/test_speed_paths.py`` compares them.
+    """
+    fn = _dsyevr()
+    if fn is None:
+        return scipy.linalg.eigh(L, subset_by_index=[0, count - 1], driver="evr",
+                                 check_finite=False)
+    n = len(L)
+    a = np.array(L, dtype=np.float64, order="F")  # dsyevr overwrites its input
+    w = np.empty(n)
+    z = np.empty((n, count), order="F")
+    isuppz = np.empty(2 * count, dtype=np.intc)
+    c_int, ref = ctypes.c_int, ctypes.byref
+    jobz, rng, uplo = ctypes.c_char(b"V"), ctypes.c_char(b"I"), ctypes.c_char(b"L")
+    n_, il, iu, m, info = c_int(n), c_int(1), c_int(count), c_int(0), c_int(0)
+    vl, vu, abstol = ctypes.c_double(0.0), ctypes.c_double(0.0), ctypes.c_double(0.0)
+
+    def call(work: np.ndarray, lwork: int, iwork: np.ndarray, liwork: int) -> None:
+        fn(ref(jobz), ref(rng), ref(uplo), ref(n_), a.ctypes.data, ref(n_), ref(vl),
+           ref(vu), ref(il), ref(iu), ref(abstol), ref(m), w.ctypes.data, z.ctypes.data,
+           ref(n_), isuppz.ctypes.data, work.ctypes.data, ref(c_int(lwork)),
+           iwork.ctypes.data, ref(c_int(liwork)), ref(info))
+
+    work, iwork = np.empty(1), np.empty(1, dtype=np.intc)
+    call(work, -1, iwork, -1)  # workspace query
+    lwork, liwork = max(int(work[0]), 26 * n, 1), max(int(iwork[0]), 10 * n, 1)
+    call(np.empty(lwork), lwork, np.empty(liwork, dtype=np.intc), liwork)
+    if info.value != 0 or m.value != count:
+        raise np.linalg.LinAlgError(f"dsyevr failed (info {info.value}, {m.value} of "
+                                    f"{count} eigenpairs)")
+    return w[:count].copy(), z
+
+
 def lowest_eigenpairs(L: np.ndarray, count: int, solver: str | None = None
                       ) -> tuple[np.ndarray, np.ndarray]:
     """The ``count`` lowest eigenpairs of symmetric L (n, n), ascending.
@@ -119,28 +189,30 @@ def lowest_eigenpairs(L: np.ndarray, count: int, solver: str | None = None
     if not partial or count >= n:
         lam, B = np.linalg.eigh(L)
         return lam[:count], B[:, :count]
-    return scipy.linalg.eigh(L, subset_by_index=[0, count - 1], driver="evr",
-                             check_finite=False)
+    return _partial_evr(L, count)
 
 
 def band_basis(L: np.ndarray, V_local: np.ndarray, start: int, count: int | None,
-               solver: str | None = None) -> BandBasis:
+               solver: str | None = None, *, null: int | None = None) -> BandBasis:
     """Band of a sub-mesh: ``count`` usable eigenvectors from the ``start``-th usable one.
 
     L: (n, n) combinatorial Laplacian; V_local: (n, 3) original positions (for signs).
     count=None takes every usable eigenvector from ``start`` on (the full-spectrum
     baselines: a full solve). solver: see ``SOLVER`` (None = the module's setting).
+    null: the sub-mesh's connected pieces when known (``partition.local_components``).
     """
     n = len(L)
+    if null is None:
+        null = null_space_size(L)
     # The band is chosen among the lowest `want` pairs only (the last of them never
     # qualifies: its upper gap is not looked at), so that the choice does not depend on
     # how much of the spectrum a solver returned: the partial and the full solve pick the
     # same positions, and a re-solve with more pairs is made only when the band is short.
-    want = n if count is None else min(n, start + count + null_space_size(L) + SUBSET_MARGIN)
+    want = n if count is None else min(n, start + count + null + SUBSET_MARGIN)
     while True:
         eigenvalues, vectors = lowest_eigenpairs(L, want, "full" if count is None else solver)
         partial = want < n
-        positions = np.flatnonzero(usable_spectrum(eigenvalues, L, partial))[start:]
+        positions = np.flatnonzero(usable_spectrum(eigenvalues, L, partial, null=null))[start:]
         if count is None or len(positions) >= count or not partial:
             break
         want = min(n, 2 * want)  # many repeated eigenvalues here: look further up
@@ -181,7 +253,8 @@ def submesh_bands(V: np.ndarray, vertices: Sequence[np.ndarray], edges: Sequence
     def one(p: int) -> tuple[BandBasis, float]:
         L = local_laplacian(vertices[p], edges[p])
         V_local = V[vertices[p]]
-        basis = band_basis(L, V_local, start, counts[p])
+        basis = band_basis(L, V_local, start, counts[p],
+                           null=local_components(vertices[p], edges[p]))
         return basis, band_checksum(basis, V_local)
 
     with single_blas_thread():
