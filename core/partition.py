@@ -30,7 +30,8 @@ def metis_available() -> bool:
 
 
 def partition_vertices(F: np.ndarray, m: int, patch_size: int = 500, seed: int = 0,
-                       V_for_fallback: np.ndarray | None = None) -> np.ndarray:
+                       V_for_fallback: np.ndarray | None = None, *,
+                       edges: np.ndarray | None = None) -> np.ndarray:
     """Partition the vertex graph; return labels (m,) int32 in 0..P-1, -1 for unreferenced.
 
     METIS (k-way, seeded) runs on the graph of referenced vertices only, so unreferenced
@@ -38,6 +39,8 @@ def partition_vertices(F: np.ndarray, m: int, patch_size: int = 500, seed: int =
     leave a part empty on tiny or disconnected graphs. The labels go into the key, so
     extraction never re-partitions (METIS output may differ between versions).
     Without pymetis, ``V_for_fallback`` (m, 3) positions feed the geometric fallback.
+    edges: ``unique_edges(F)`` when the caller already has it (a second pass over the
+    faces costs seconds at millions of vertices).
     """
     if patch_size < 8:
         raise ValueError("patch_size must be at least 8 vertices")
@@ -52,7 +55,7 @@ def partition_vertices(F: np.ndarray, m: int, patch_size: int = 500, seed: int =
         import pymetis
     except ImportError:
         return _fallback_labels(labels, idx, V_for_fallback, P)
-    A = adjacency(F, m)[idx][:, idx].tocsr()
+    A = (adjacency(F, m) if edges is None else _edge_adjacency(edges, m))[idx][:, idx].tocsr()
     A.sort_indices()
     opts = pymetis.Options()
     opts.seed = int(seed) % (2**31)
@@ -62,6 +65,14 @@ def partition_vertices(F: np.ndarray, m: int, patch_size: int = 500, seed: int =
     _, compact = np.unique(parts, return_inverse=True)
     labels[idx] = compact.astype(np.int32)
     return labels
+
+
+def _edge_adjacency(E: np.ndarray, m: int) -> sp.csr_matrix:
+    """``mesh.adjacency`` from the (e, 2) unique edges: the same CSR matrix."""
+    ones = np.ones(len(E))
+    return sp.coo_matrix((np.concatenate([ones, ones]),
+                          (np.concatenate([E[:, 0], E[:, 1]]), np.concatenate([E[:, 1], E[:, 0]]))),
+                         shape=(m, m)).tocsr()
 
 
 def _fallback_labels(labels: np.ndarray, idx: np.ndarray, V: np.ndarray | None,

@@ -79,12 +79,13 @@ class SpectralFrame:
 
 
 def band_stream(V: np.ndarray, F: np.ndarray, labels: np.ndarray, scheme: Scheme,
-                band: float) -> SpectralFrame:
+                band: float, edges: np.ndarray | None = None) -> SpectralFrame:
     """A frame without its bases: partition, normals, per-sub-mesh edges and band sizes.
 
     Iterate its bases with ``frame_bases``; ``spectral_frame`` is the materialised form.
+    edges: ``unique_edges(F)`` when already known.
     """
-    edges = submesh_edges(unique_edges(F), labels)
+    edges = submesh_edges(unique_edges(F) if edges is None else edges, labels)
     verts = submesh_vertices(labels)
     counts = [band_count(scheme, len(v), band) for v in verts]
     return SpectralFrame(labels, verts, [], np.zeros(len(verts)), vertex_normals(V, F),
@@ -198,8 +199,11 @@ def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BI
         watermark = keyed_signs(seed, "watermark", bits)
     k = len(watermark)
 
-    labels = partition_vertices(F, len(V), patch_size=patch_size, seed=seed, V_for_fallback=V)
-    frame = band_stream(V, F, labels, sch, band)
+    E = unique_edges(F)
+    labels = partition_vertices(F, len(V), patch_size=patch_size, seed=seed, V_for_fallback=V,
+                                edges=E)
+    frame = band_stream(V, F, labels, sch, band, E)
+    del E
     P = len(frame.vertices)
     if adaptive is True:
         adaptive = adaptive_factors(V, F, labels)

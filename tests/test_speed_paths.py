@@ -208,3 +208,15 @@ def test_jobs_must_be_positive_whole_numbers(bumpy):
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError):
             resolve_jobs(bad)
+
+
+def test_partition_from_given_edges_is_the_same(cow):
+    from meshmark.partition import metis_available, partition_vertices
+
+    if not metis_available():
+        pytest.skip("pymetis is not installed")
+    V, F = cow
+    a = partition_vertices(F, len(V), patch_size=300, seed=4)
+    b = partition_vertices(F, len(V), patch_size=300, seed=4,
+                           edges=meshmark.mesh.unique_edges(F))
+    assert np.array_equal(a, b)
