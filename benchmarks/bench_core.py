@@ -77,8 +77,9 @@ def peak_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
-def lapack_floor(V, F, seed: int, scheme: str, fraction: float) -> tuple[float, int]:
-    """(floor s, sub-meshes): the partial band solves on one BLAS thread / cores."""
+def lapack_floor(V, F, seed: int, scheme: str, fraction: float) -> tuple[float, float, int]:
+    """(floor s, floor CPU s, sub-meshes): the partial band solves on one BLAS thread,
+    wall time / cores, and their CPU time (not divided)."""
     import numpy as np
     import scipy.linalg
     from threadpoolctl import threadpool_limits
@@ -100,18 +101,20 @@ def lapack_floor(V, F, seed: int, scheme: str, fraction: float) -> tuple[float, 
     verts = submesh_vertices(labels)
     step = max(1, int(round(1.0 / fraction)))
     picked = range(0, len(verts), step)
-    total = 0.0
+    total = cpu = 0.0
     with threadpool_limits(limits=1):
         for p in picked:
             L = local_laplacian(verts[p], edges[p])
             r = band_count(sch, len(L), DEFAULT_BAND)
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             if r is None or r + 1 >= len(L):  # full-spectrum baselines: the full solve
                 np.linalg.eigh(L)
             else:
                 scipy.linalg.eigh(L, subset_by_index=[0, r], driver="evr")
             total += time.perf_counter() - t
-    return total * len(verts) / len(picked) / cores(), len(verts)
+            cpu += time.process_time() - c
+    scale = len(verts) / len(picked)
+    return total * scale / cores(), cpu * scale, len(verts)
 
 
 def run_one(name: str, scheme: str, jobs: int, fraction: float) -> dict:
@@ -123,14 +126,14 @@ def run_one(name: str, scheme: str, jobs: int, fraction: float) -> dict:
     t = time.perf_counter()
     mesh = load_mesh(path)
     t_load = time.perf_counter() - t
-    floor, P = lapack_floor(mesh.V, mesh.F, 1, scheme, fraction)
-    t = time.perf_counter()
+    floor, floor_cpu, P = lapack_floor(mesh.V, mesh.F, 1, scheme, fraction)
+    t, c = time.perf_counter(), time.process_time()
     V_w, key = meshmark.embed(mesh.V, mesh.F, seed=1, scheme=scheme, jobs=jobs)
-    t_embed = time.perf_counter() - t
+    t_embed, c_embed = time.perf_counter() - t, time.process_time() - c
     peak_embed = peak_mib()
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     r = meshmark.verify(mesh.V, mesh.F, V_w, mesh.F, key, jobs=jobs)
-    t_verify = time.perf_counter() - t
+    t_verify, c_verify = time.perf_counter() - t, time.process_time() - c
     peak_verify = peak_mib()
     out = CACHE / f"bench-out-{name}{path.suffix}"
     CACHE.mkdir(parents=True, exist_ok=True)
@@ -142,6 +145,7 @@ def run_one(name: str, scheme: str, jobs: int, fraction: float) -> dict:
     assert key.n_patches == P
     return {"model": name, "vertices": len(mesh.V), "patches": P, "jobs": jobs,
             "load_s": t_load, "save_s": t_save, "file_mb": size_mb, "floor_s": floor,
+            "floor_cpu_s": floor_cpu, "embed_cpu_s": c_embed, "verify_cpu_s": c_verify,
             "embed_s": t_embed, "verify_s": t_verify, "peak_embed_mib": peak_embed,
             "peak_mib": peak_verify, "correlation": r.correlation, "present": r.present,
             "load_avg": [load_before, os.getloadavg()[0]]}
@@ -175,6 +179,7 @@ def main() -> None:
           "verify s | embed / floor | verify / floor | peak MiB (embed / verify) | corr | "
           "load avg (before → after) |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    rest = []
     for r in rows:
         print(f"| {r['model']} | {r['vertices']:,} | {r['patches']} | {r['jobs']} | "
               f"{r['load_s']:.2f} | {r['save_s']:.2f} | {r['floor_s']:.2f} | "
@@ -182,6 +187,19 @@ def main() -> None:
               f"{r['embed_s'] / r['floor_s']:.2f}× | {r['verify_s'] / r['floor_s']:.2f}× | "
               f"{r['peak_embed_mib']:.0f} / {r['peak_mib']:.0f} | {r['correlation']:.3f} | "
               f"{r['load_avg'][0]:.1f} → {r['load_avg'][1]:.1f} |")
+        rest.append(r)
+    # CPU seconds hardly depend on how many cores the process was given: on a shared
+    # machine these ratios show the overhead beyond the solves, and cores used = CPU / wall
+    print()
+    print("| model | jobs | floor CPU s | embed CPU s | verify CPU s | embed CPU / floor CPU | "
+          "verify CPU / floor CPU | cores used (embed / verify) | file MB |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for r in rest:
+        print(f"| {r['model']} | {r['jobs']} | {r['floor_cpu_s']:.2f} | {r['embed_cpu_s']:.2f} | "
+              f"{r['verify_cpu_s']:.2f} | {r['embed_cpu_s'] / r['floor_cpu_s']:.2f}× | "
+              f"{r['verify_cpu_s'] / r['floor_cpu_s']:.2f}× | "
+              f"{r['embed_cpu_s'] / r['embed_s']:.2f} / {r['verify_cpu_s'] / r['verify_s']:.2f} | "
+              f"{r['file_mb']:.1f} |")
 
 
 if __name__ == "__main__":
