@@ -110,7 +110,7 @@ def check_max_false_positive(value: Any) -> float:
 def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray,
            F_suspect: np.ndarray, key: Key, *, threshold: float | None = None,
            max_false_positive: float = DEFAULT_MAX_FALSE_POSITIVE,
-           progress: Progress | None = None) -> VerifyResult:
+           progress: Progress | None = None, jobs: int | None = None) -> VerifyResult:
     """Is the key's watermark in the suspect mesh? (private: needs the original).
 
     The suspect may have any connectivity, pose and scale: it is registered onto the
@@ -118,13 +118,16 @@ def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray
     Verdict (SPEC §3): present ⇔ the false-alarm bound of the chip-level statistic is
     ≤ ``max_false_positive`` (in (0, 1); default 1e-6). An explicit ``threshold`` selects
     the paper's protocol instead: present ⇔ bit correlation ≥ threshold.
+    jobs: threads for the original's eigen-solves (None = all cores; same result for
+    every value). Verify holds every band basis (about 8·band·patch_size bytes per
+    vertex): the extraction reads each one more than once.
     """
     max_fp = check_max_false_positive(max_false_positive)
     V0, F0 = validate_mesh(V_original, F_original)
     Vs, Fs = validate_mesh(V_suspect, F_suspect)
     check_original(V0, F0, key)
     sch = get_scheme(key.scheme)
-    frame = spectral_frame(V0, F0, key.labels, sch, key.band, progress)
+    frame = spectral_frame(V0, F0, key.labels, sch, key.band, progress, jobs=jobs)
     bad = np.flatnonzero(np.abs(frame.checksums - key.band_checksum) > 1e-6)
     if len(bad):
         raise KeyMismatchError(
