@@ -35,8 +35,10 @@ from typing import Any
 
 import numpy as np
 
+from meshmark.defaults import DEFAULT_THRESHOLD
+
 #: Bump when the meaning of a cell's result changes (forces recomputation).
-CELL_FORMAT = 1
+CELL_FORMAT = 2  # 2: the calibrated verdict (present) beside the paper rule's
 #: Seed offset of the "wrong key" (another owner's key for the same model).
 WRONG_KEY_OFFSET = 7919
 #: Label of the adaptive-strength variant of the meshmark scheme.
@@ -298,6 +300,8 @@ def run_cell(cell: Cell) -> dict[str, Any]:
         out.update(
             correlation=float(r.correlation), bit_errors=int(r.bit_errors), bits=int(r.bits),
             ber=r.bit_errors / r.bits, present=bool(r.present),
+            present_paper=bool(r.correlation >= DEFAULT_THRESHOLD),
+            statistic=float(r.statistic), log10_false_alarm=float(r.log10_false_alarm),
             fpp=float(r.false_positive_probability), missing=float(r.missing_fraction),
             response_max=float(np.max(r.responses)) if len(r.responses) else 0.0,
             suspect_vertices=int(len(Vs)), suspect_faces=int(len(Fs)),
@@ -309,7 +313,8 @@ def run_cell(cell: Cell) -> dict[str, Any]:
             _, other = embedding(cell.scheme, cell.model, cell.embed_seed + WRONG_KEY_OFFSET,
                                  cell.strength)
             r2 = meshmark.verify(V, F, Vs, Fs, other)
-            out.update(wrong_correlation=float(r2.correlation), wrong_present=bool(r2.present))
+            out.update(wrong_correlation=float(r2.correlation), wrong_present=bool(r2.present),
+                       wrong_log10_false_alarm=float(r2.log10_false_alarm))
         if cell.measure_mrms:
             from meshlab_filters.distance import mrms
 

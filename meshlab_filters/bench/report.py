@@ -59,7 +59,8 @@ def write_csv(path: Path, records: list[dict[str, Any]], fields: list[str]) -> P
 # --------------------------------------------------------------------------- records
 
 CELL_FIELDS = ["table", "model", "attack", "level", "note", "scheme", "strength", "correlation",
-               "bit_errors", "bits", "ber", "present", "suspect_vertices", "suspect_faces",
+               "bit_errors", "bits", "ber", "present", "present_paper", "statistic",
+               "log10_false_alarm", "suspect_vertices", "suspect_faces",
                "t_attack", "t_verify", "paper_proposed", "paper_cayre", "paper_ohbuchi", "error"]
 CAL_FIELDS = ["model", "scheme", "vertices", "faces", "strength", "mrms", "D", "G", "msdm2",
               "t_embed", "error"]

@@ -49,6 +49,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also store the original and its key in the owner registry")
     p.add_argument("--registry", default=None,
                    help="registry folder for --register (default: the per-user registry)")
+    p.add_argument("--jobs", type=positive(int), default=None,
+                   help="threads for the per-sub-mesh eigen-solves (default: all cores; the "
+                        "result is the same for every value)")
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=cmd_embed)
@@ -84,7 +87,7 @@ def cmd_embed(args: argparse.Namespace) -> int:
         progress=Progress("embedding", enabled=None if not args.quiet else False),
         seed=seed, bits=args.bits, message=args.message, patch_size=args.patch_size,
         band=args.band, scheme=args.scheme, adaptive=args.adaptive or None,
-        tangent=args.tangent)
+        tangent=args.tangent, jobs=args.jobs)
     key, achieved, entry = outcome.key, outcome.distortion, outcome.after
     summary = {"output": str(out), "key": str(key_path), "scheme": key.scheme,
                "bits": key.bits, "strength": key.strength, "alpha": key.alpha,

@@ -7,7 +7,7 @@ import json
 from typing import Any
 
 import meshmark
-from meshlab_filters.cli.options import Progress
+from meshlab_filters.cli.options import Progress, positive
 from meshmark import defaults
 from meshmark.errors import MeshmarkError
 
@@ -26,6 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threshold", type=float, default=None,
                    help="the paper's protocol instead: present when the bit correlation is "
                         f"at least this (the paper uses {defaults.DEFAULT_THRESHOLD})")
+    p.add_argument("--jobs", type=positive(int), default=None,
+                   help="threads for the original's eigen-solves (default: all cores)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--registry", default=None,
                    help="identify the original in this registry (no ORIGINAL/--key needed)")
@@ -54,7 +56,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     suspect = load_mesh(args.meshes[1])
     result = meshmark.verify(original.V, original.F, suspect.V, suspect.F, key,
                              threshold=args.threshold,
-                             max_false_positive=args.max_false_positive,
+                             max_false_positive=args.max_false_positive, jobs=args.jobs,
                              progress=Progress("verifying", enabled=None if not args.json
                                                else False))
     return report_verify(args, result)
