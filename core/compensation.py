@@ -22,6 +22,7 @@ placed vertices (feature edges after simplification) from steering the first.
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 from .mesh import averaging_operator
 
@@ -32,9 +33,13 @@ KRYLOV_DEPTH = 8
 TRIM_SIGMAS = 4.0
 
 
-def host_filters(V: np.ndarray, F: np.ndarray, depth: int = KRYLOV_DEPTH) -> list[np.ndarray]:
-    """The Krylov family of the host: [P^j V − V for j = 1..depth], each (m, 3)."""
-    P = averaging_operator(F, len(V))
+def host_filters(V: np.ndarray, F: np.ndarray, depth: int = KRYLOV_DEPTH, *,
+                 P: sp.csr_matrix | None = None) -> list[np.ndarray]:
+    """The Krylov family of the host: [P^j V − V for j = 1..depth], each (m, 3).
+
+    P: the averaging operator of (V, F) when the caller has it (``MeshInfo.averaging``).
+    """
+    P = averaging_operator(F, len(V)) if P is None else P
     out = []
     X = V
     for _ in range(depth):

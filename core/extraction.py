@@ -16,7 +16,7 @@ from .compensation import compensated_field, host_filters, is_untouched
 from .key import Key
 from .keyed import keyed_signs
 from .mesh import (
-    referenced_mask,
+    MeshInfo,
 )
 from .schemes import Scheme, SlotLayout, slot_layout
 from .watermark import SpectralFrame, direction_field, tangent_field
@@ -93,10 +93,11 @@ def slot_readings(sch: Scheme, key: Key, V0: np.ndarray, F0: np.ndarray, V_hat: 
     direction = direction_field(sch, frame.normals)
     bases = [b.B for b in frame.bases]
     if sch.compensate:
-        rows = ~missing & referenced_mask(F0, len(V0))
+        info = frame.info if frame.info is not None else MeshInfo(V0, F0)
+        rows = ~missing & info.referenced
         s = np.where(rows, ((V_hat - V0) * frame.normals).sum(axis=1), 0.0)
         untouched = is_untouched(s, rows, frame.vertices, bases)
-        filters = [] if untouched else host_filters(V0, F0)
+        filters = [] if untouched else host_filters(V0, F0, P=info.averaging)
         field_, reliable = compensated_field(V0, frame.normals, V_hat, rows, filters,
                                              untouched=untouched)
         channels = [Channel(field_, missing | ~reliable)]

@@ -8,6 +8,7 @@ keep their position and take no part in any computation (SPEC §5).
 from __future__ import annotations
 
 import hashlib
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -145,3 +146,45 @@ def connectivity_digest(F: np.ndarray) -> str:
     """Short sha256 of the undirected edge set (independent of face order and winding)."""
     E = np.ascontiguousarray(unique_edges(F), dtype="<i8")
     return hashlib.sha256(E.tobytes()).hexdigest()[:16]
+
+
+class MeshInfo:
+    """Derived quantities of one mesh (V (m, 3), F (t, 3)), each computed on first use
+    and then kept (trimesh's cached properties are the model): verification needs the
+    original's edges, normals and referenced vertices in several steps, and computes
+    each once through this object. V and F must not change while it is in use.
+    """
+
+    def __init__(self, V: np.ndarray, F: np.ndarray) -> None:
+        self.V, self.F = V, F
+
+    @cached_property
+    def referenced(self) -> np.ndarray:
+        """(m,) bool, vertices some face uses."""
+        return referenced_mask(self.F, len(self.V))
+
+    @cached_property
+    def edges(self) -> np.ndarray:
+        """(e, 2) int64 unique undirected edges, i < j."""
+        return unique_edges(self.F)
+
+    @cached_property
+    def vertex_normals(self) -> np.ndarray:
+        """(m, 3) unit area-weighted vertex normals (0 at unreferenced vertices)."""
+        return vertex_normals(self.V, self.F)
+
+    @cached_property
+    def averaging(self) -> sp.csr_matrix:
+        """(m, m) neighbour-averaging operator P = D⁻¹A."""
+        return averaging_operator(self.F, len(self.V))
+
+    @cached_property
+    def connectivity_digest(self) -> str:
+        """``connectivity_digest(F)`` (from the cached edges)."""
+        E = np.ascontiguousarray(self.edges, dtype="<i8")
+        return hashlib.sha256(E.tobytes()).hexdigest()[:16]
+
+    @cached_property
+    def geometry_summary(self) -> list[float]:
+        """``geometry_summary(V, F)``."""
+        return geometry_summary(self.V, self.F)

@@ -25,7 +25,7 @@ from .errors import KeyMismatchError, ParameterError
 from .extraction import despread, sign_units, signs_are_keyed, slot_amplitudes, slot_readings
 from .key import Key
 from .mesh import (
-    referenced_mask,
+    MeshInfo,
     validate_mesh,
 )
 from .schemes import get_scheme, slot_layout
@@ -125,9 +125,10 @@ def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray
     max_fp = check_max_false_positive(max_false_positive)
     V0, F0 = validate_mesh(V_original, F_original)
     Vs, Fs = validate_mesh(V_suspect, F_suspect)
-    check_original(V0, F0, key)
+    info = MeshInfo(V0, F0)  # the original's edges, normals, ... computed once
+    check_original(V0, F0, key, info=info)
     sch = get_scheme(key.scheme)
-    frame = spectral_frame(V0, F0, key.labels, sch, key.band, progress, jobs=jobs)
+    frame = spectral_frame(V0, F0, key.labels, sch, key.band, progress, jobs=jobs, info=info)
     bad = np.flatnonzero(np.abs(frame.checksums - key.band_checksum) > 1e-6)
     if len(bad):
         raise KeyMismatchError(
@@ -135,7 +136,7 @@ def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray
             f"the key's (first: sub-mesh {int(bad[0])}): wrong original, or a numerical "
             "library that disagrees with the one used at embedding"
         )
-    V_hat, missing, reg_info = align_suspect(V0, F0, V_suspect=Vs, F_suspect=Fs)
+    V_hat, missing, reg_info = align_suspect(V0, F0, V_suspect=Vs, F_suspect=Fs, info=info)
     # normal-ray remeshing places vertices on the original's normal lines: nothing
     # tangential survives it, so the tangential channel is read only with a correspondence
     readings = slot_readings(sch, key, V0, F0, V_hat, missing, frame,
@@ -167,7 +168,7 @@ def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray
         # decode_message returns None exactly when the CRC (or the UTF-8) check fails
         message = decode_message(soft, key.ecc)
         crc_ok = message is not None
-    used = referenced_mask(F0, len(V0))
+    used = info.referenced
     return VerifyResult(
         present=bool(present), correlation=det.correlation, threshold=det.threshold,
         bits=key.bits, bit_errors=det.bit_errors,
@@ -181,7 +182,8 @@ def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray
 
 
 def align_suspect(V0: np.ndarray, F0: np.ndarray, *, V_suspect: np.ndarray,
-                  F_suspect: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+                  F_suspect: np.ndarray, info: MeshInfo | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """Bring the suspect onto the original's vertices: (V_hat (m,3), missing (m,), info).
 
     Same connectivity (only positions attacked): the vertex correspondence is known, so
@@ -191,15 +193,17 @@ def align_suspect(V0: np.ndarray, F0: np.ndarray, *, V_suspect: np.ndarray,
     ``match_vertices``), else remesh by normal ray casting.
     """
     Vs, Fs = V_suspect, F_suspect
+    info = MeshInfo(V0, F0) if info is None else info
     if same_faces(F0, F_suspect=Fs, n_original=len(V0), n_suspect=len(Vs)):
-        V_hat, info = undo_pose(V0, referenced_mask(F0, len(V0)), V_suspect=Vs)
-        return V_hat, np.zeros(len(V0), dtype=bool), info
+        V_hat, pose = undo_pose(V0, info.referenced, V_suspect=Vs)
+        return V_hat, np.zeros(len(V0), dtype=bool), pose
     reg = register_to(V0, F0, V_suspect=Vs, F_suspect=Fs)
-    info = {"rms": float(reg.rms), "scale": float(reg.scale)}
+    fit = {"rms": float(reg.rms), "scale": float(reg.scale)}
     matched = match_vertices(V0, F0, V_suspect=reg.V, F_suspect=Fs)
     if matched is not None:
-        return matched[0], matched[1], {"method": "icp+matching", **info}
-    V_hat, missing = remesh_onto(V0, F0, V_suspect=reg.V, F_suspect=Fs)
-    return V_hat, missing, {"method": "icp+remesh", **info}
+        return matched[0], matched[1], {"method": "icp+matching", **fit}
+    V_hat, missing = remesh_onto(V0, F0, V_suspect=reg.V, F_suspect=Fs,
+                                 normals=info.vertex_normals)
+    return V_hat, missing, {"method": "icp+remesh", **fit}
 
 

@@ -30,13 +30,9 @@ from .errors import KeyMismatchError, ParameterError, PayloadError
 from .key import Key
 from .keyed import keyed_signs, keyed_uniform
 from .mesh import (
+    MeshInfo,
     bbox_diagonal,
-    connectivity_digest,
-    geometry_summary,
-    referenced_mask,
-    unique_edges,
     validate_mesh,
-    vertex_normals,
 )
 from .partition import partition_vertices, submesh_edges, submesh_vertices
 from .schemes import Scheme, SlotLayout, band_count, get_scheme, slot_layout
@@ -61,20 +57,22 @@ class SpectralFrame:
     normals: np.ndarray              # (m, 3) unit normals of the original
     edges: list[np.ndarray] = field(default_factory=list, repr=False)  # (e_p, 2) per p
     counts: list[int | None] = field(default_factory=list, repr=False)  # band size asked
+    info: MeshInfo | None = field(default=None, repr=False)  # the original's, cached
 
 
 def band_stream(V: np.ndarray, F: np.ndarray, labels: np.ndarray, scheme: Scheme,
-                band: float, edges: np.ndarray | None = None) -> SpectralFrame:
+                band: float, *, info: MeshInfo | None = None) -> SpectralFrame:
     """A frame without its bases: partition, normals, per-sub-mesh edges and band sizes.
 
     Iterate its bases with ``frame_bases``; ``spectral_frame`` is the materialised form.
-    edges: ``unique_edges(F)`` when already known.
+    info: the original's ``MeshInfo`` when the caller has one (edges, normals).
     """
-    edges = submesh_edges(unique_edges(F) if edges is None else edges, labels)
+    info = MeshInfo(V, F) if info is None else info
+    edges = submesh_edges(info.edges, labels)
     verts = submesh_vertices(labels)
     counts = [band_count(scheme, len(v), band) for v in verts]
-    return SpectralFrame(labels, verts, [], np.zeros(len(verts)), vertex_normals(V, F),
-                         edges, counts)
+    return SpectralFrame(labels, verts, [], np.zeros(len(verts)), info.vertex_normals,
+                         edges, counts, info)
 
 
 def frame_bases(frame: SpectralFrame, V: np.ndarray, scheme: Scheme, *,
@@ -95,7 +93,7 @@ def frame_bases(frame: SpectralFrame, V: np.ndarray, scheme: Scheme, *,
 
 def spectral_frame(V: np.ndarray, F: np.ndarray, labels: np.ndarray, scheme: Scheme,
                    band: float, progress: Progress | None = None, *,
-                   jobs: int | None = None) -> SpectralFrame:
+                   jobs: int | None = None, info: MeshInfo | None = None) -> SpectralFrame:
     """Band bases of every sub-mesh of the original (V, F) under ``labels``, all held.
 
     Memory: Σ_p n_p × r_p floats (about 8·band·patch_size bytes per vertex). The
@@ -103,7 +101,7 @@ def spectral_frame(V: np.ndarray, F: np.ndarray, labels: np.ndarray, scheme: Sch
     a multi-threaded BLAS under one solve at a time, OpenBLAS spin-waited on a shared
     machine and was 30-50x slower (docs/BENCHMARKS.md).
     """
-    frame = band_stream(V, F, labels, scheme, band)
+    frame = band_stream(V, F, labels, scheme, band, info=info)
     frame.bases = [b for _, b in frame_bases(frame, V, scheme, jobs=jobs, progress=progress)]
     frame.edges = []  # O(edges) of memory that nothing needs once the bases are made
     return frame
@@ -208,13 +206,12 @@ def prepare_mark(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEF
         watermark = keyed_signs(seed, "watermark", bits)
     k = len(watermark)
 
-    E = unique_edges(F)
+    info = MeshInfo(V, F)
     labels = partition_vertices(F, len(V), patch_size=patch_size, seed=seed, V_for_fallback=V,
-                                edges=E)
-    frame = band_stream(V, F, labels, sch, band, E)
-    del E
+                                edges=info.edges)
+    frame = band_stream(V, F, labels, sch, band, info=info)
     P = len(frame.vertices)
-    used = referenced_mask(F, len(V))
+    used = info.referenced
     if adaptive is True:
         adaptive = adaptive_factors(V, F, labels)
     elif adaptive is False:
@@ -264,7 +261,7 @@ def prepare_mark(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEF
                     break
                 add_field(p, basis, layout)
     if not done:  # band sizes known only after the solves: hold every basis
-        held = spectral_frame(V, F, labels, sch, band, progress, jobs=jobs)
+        held = spectral_frame(V, F, labels, sch, band, progress, jobs=jobs, info=info)
         frame.checksums = held.checksums
         sizes = [b.B.shape[1] for b in held.bases]
         if sum(sizes) < k:
@@ -282,7 +279,7 @@ def prepare_mark(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEF
     key_fields = dict(
         scheme=sch.name, seed=int(seed), watermark=watermark.astype(np.int8),
         patch_size=int(patch_size), band=float(band), labels=labels,
-        fingerprint=fingerprint(V, F), band_checksum=frame.checksums, message=message,
+        fingerprint=fingerprint(V, F, info=info), band_checksum=frame.checksums, message=message,
         ecc=ecc_info, adaptive=adaptive, tangent=gain, software=f"meshmark {__version__}",
     )
     return PreparedMark(V, F, field_, factor, direction, in_patch,
@@ -339,18 +336,21 @@ def adaptive_factors(V: np.ndarray, F: np.ndarray, labels: np.ndarray) -> np.nda
     return a * np.sqrt(n.sum() / (n * a * a).sum())
 
 
-def fingerprint(V: np.ndarray, F: np.ndarray) -> dict[str, Any]:
+def fingerprint(V: np.ndarray, F: np.ndarray, *, info: MeshInfo | None = None
+                ) -> dict[str, Any]:
     """What the key remembers of the original: counts, edge-set digest, geometry summary."""
+    info = MeshInfo(V, F) if info is None else info
     return {
         "vertices": int(len(V)),
         "faces": int(len(F)),
-        "referenced": int(referenced_mask(F, len(V)).sum()),
-        "connectivity": connectivity_digest(F),
-        "summary": [round(x, 12) for x in geometry_summary(V, F)],
+        "referenced": int(info.referenced.sum()),
+        "connectivity": info.connectivity_digest,
+        "summary": [round(x, 12) for x in info.geometry_summary],
     }
 
 
-def check_original(V: np.ndarray, F: np.ndarray, key: Key) -> None:
+def check_original(V: np.ndarray, F: np.ndarray, key: Key, *,
+                   info: MeshInfo | None = None) -> None:
     """Raise KeyMismatchError unless (V, F) is the mesh the key was made for."""
     fp = key.fingerprint
     if fp["vertices"] != len(V):
@@ -358,13 +358,14 @@ def check_original(V: np.ndarray, F: np.ndarray, key: Key) -> None:
             f"the key belongs to a mesh of {fp['vertices']} vertices, the original given "
             f"has {len(V)}: wrong original or wrong key"
         )
-    if fp["connectivity"] != connectivity_digest(F):
+    info = MeshInfo(V, F) if info is None else info
+    if fp["connectivity"] != info.connectivity_digest:
         raise KeyMismatchError(
             "the original's connectivity differs from the key's (another mesh, or the same "
             "mesh triangulated differently): wrong original or wrong key"
         )
     ref = np.asarray(fp["summary"], dtype=np.float64)
-    got = np.asarray(geometry_summary(V, F))
+    got = np.asarray(info.geometry_summary)
     scale = max(bbox_diagonal(V), float(np.abs(V).max()), 1e-300)
     if ref.shape != got.shape or np.abs(ref - got).max() > 1e-5 * scale:
         raise KeyMismatchError(

@@ -261,7 +261,7 @@ def write_all(run: BenchRun) -> list[Path]:
                                        + distortion_markdown(cals))
     files.append(out / "distortion.md")
     if run.options.figures and run.figure_cells:
-        from meshlab_filters.bench.engine import figures  # matplotlib only when figures are drawn
+        from meshlab_filters.bench import figures  # matplotlib only when figures are drawn
 
         files += figures.write_figures(run, out)
     return files

@@ -9,7 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from meshlab_filters.bench.engine import Cell, plan
+from meshlab_filters.bench import plan
+from meshlab_filters.bench.engine import Cell
 from meshlab_filters.bench.models import split_model
 
 #: Default output folder: ``docs/results`` of the project.

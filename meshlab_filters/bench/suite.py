@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from meshlab_filters.bench import plan, report
 from meshlab_filters.bench.engine import (
     ADAPTIVE,
     Calibration,
@@ -13,8 +14,6 @@ from meshlab_filters.bench.engine import (
     adaptive_supported,
     code_version,
     import_core,
-    plan,
-    report,
     run_specs,
 )
 from meshlab_filters.bench.models import capped_model, load_model
