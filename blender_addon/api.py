@@ -92,7 +92,7 @@ def _keep_original_object(obj: bpy.types.Object, scene: bpy.types.Scene) -> bpy.
     return copy
 
 
-def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int = 0,
+def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int | None = None,
                  bits: int = DEFAULTS.DEFAULT_BITS, message: str | None = None,
                  strength: float | None = None, patch_size: int = DEFAULTS.DEFAULT_PATCH_SIZE,
                  band: float = DEFAULTS.DEFAULT_BAND, scheme: str = DEFAULTS.DEFAULT_SCHEME,
@@ -109,6 +109,7 @@ def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int = 0,
     (a lost key cannot be recovered). Nothing is changed when anything fails: the core's
     embed use case writes both files all or nothing, and the vertex positions are set
     only after that.
+    ``seed`` None or 0 draws a fresh secret seed (recorded in the key; ``result.key.seed``).
     ``strength=None`` uses the core's default. ``tangential`` False keeps the meshmark
     scheme's displacement purely along the normals (``tangent=0`` in the core).
     Raises ``meshmark.errors.MeshmarkError`` (``InputError`` for an unusable object) or
@@ -129,7 +130,9 @@ def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int = 0,
                     f"{path} already exists: choose another key file or enable Overwrite"
                 )
     V, F = meshdata.mesh_to_arrays(mesh)
-    kwargs: dict[str, Any] = dict(seed=int(seed), patch_size=int(patch_size),
+    # no seed (or the panel's 0, "random"): the core draws a fresh secret one and records
+    # it in the key; a fixed default would let anyone regenerate the watermark
+    kwargs: dict[str, Any] = dict(seed=int(seed) if seed else None, patch_size=int(patch_size),
                                   band=float(band), scheme=scheme)
     if message:
         kwargs["message"] = message

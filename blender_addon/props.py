@@ -43,15 +43,19 @@ def embed_properties() -> dict:
         ),
         "seed": IntProperty(
             name="Secret Seed", default=0, min=0,
-            description="Secret number that generates the watermark; keep it private",
+            description="Secret number that generates the watermark; 0 (the default) "
+                        "draws a fresh random one at each embedding, stored in the key. "
+                        "Set one only to reproduce an embedding",
         ),
         "strength": FloatProperty(
-            name="Strength", default=0.0, min=0.0, soft_max=0.01, precision=5,
+            name="Strength", default=0.0, min=0.0, soft_max=0.01,
+            max=DEFAULTS.STRENGTH_RANGE[1], precision=5,
             description="Watermark amplitude; 0 uses meshmark's default. Higher survives "
                         "more attacks but moves vertices more",
         ),
         "patch_size": IntProperty(
-            name="Patch Size", default=DEFAULTS.DEFAULT_PATCH_SIZE, min=8, soft_max=5000,
+            name="Patch Size", default=DEFAULTS.DEFAULT_PATCH_SIZE,
+            min=DEFAULTS.PATCH_SIZE_RANGE[0], max=DEFAULTS.PATCH_SIZE_RANGE[1],
             description="Vertices per sub-mesh: the mesh is split into patches of about "
                         "this size, each with its own spectrum",
         ),
@@ -102,7 +106,9 @@ def verify_properties() -> dict:
             description="Unwatermarked original mesh file (OBJ, OFF or PLY)",
         ),
         "threshold": FloatProperty(
-            name="Threshold", default=DEFAULTS.DEFAULT_THRESHOLD, min=-1.0, max=1.0,
+            # the core refuses a threshold <= 0 (it would call noise present)
+            name="Threshold", default=DEFAULTS.DEFAULT_THRESHOLD, min=0.01,
+            max=DEFAULTS.THRESHOLD_RANGE[1],
             description="Correlation at or above which the watermark counts as present",
         ),
     }

@@ -16,7 +16,9 @@ SCHEME_NAMES = ("meshmark", "paper", "ohbuchi", "cayre")
 #: Relative strength (fraction of the bounding-box diagonal). Chosen so that the default
 #: embedding on the shared models lands near MRMS 0.02 % (see docs/BENCHMARKS.md).
 DEFAULT_STRENGTH = 0.00065
-#: Range the ``max_mrms`` strength search looks in (fractions of the diagonal).
+#: Range the ``max_mrms`` strength search looks in (fractions of the diagonal), and the
+#: range every front end accepts for an explicit strength: above 0.05 the mark visibly
+#: wrecks the surface; below 1e-6 it drowns in the float32 rounding of binary files.
 STRENGTH_RANGE = (1e-6, 0.05)
 # RMS of the ``meshmark`` scheme's tangential displacement relative to its normal one.
 # MRMS, the benchmark's distortion budget, hardly sees motion along the surface, and the
@@ -36,3 +38,22 @@ SCHEME_DESCRIPTIONS = {
     "ohbuchi": "Baseline (Ohbuchi 2002): uncompressed spectrum, lowest five coefficients kept",
     "cayre": "Baseline (Cayre 2003): like Ohbuchi, band starting at the lowest coefficient",
 }
+
+# -- limits on what a caller may ask for (meshmark.params checks them, in the core, so
+# every front end refuses the same values with the same message naming the range) -------
+#: Watermark length k: at least 2 bits; at most 16,384 (the detector correlates the
+#: extracted bits with RESPONSE_COUNT random watermarks: 499 × 16,384 float64 = 65 MB; a
+#: 255-byte message takes 4,124 bits).
+BITS_RANGE = (2, 16384)
+#: Vertices per sub-mesh: each sub-mesh's spectrum is a dense eigen-decomposition, whose
+#: memory grows as the square of this (5,000 vertices: 200 MB).
+PATCH_SIZE_RANGE = (8, 5000)
+#: The meshmark scheme's relative tangential RMS (DEFAULT_TANGENT ≈ 1.41).
+TANGENT_RANGE = (0.0, 4.0)
+#: Bit-correlation threshold of the detector: (0, 1] (a threshold <= 0 calls noise present).
+THRESHOLD_RANGE = (0.0, 1.0)
+#: ``max_mrms`` distortion budget, in % of the bounding-box diagonal.
+MAX_MRMS_RANGE = (1e-4, 1.0)
+#: Largest |coordinate| of a mesh: beyond it squared distances and the key's JSON
+#: fingerprint overflow float64.
+MAX_COORDINATE = 1e150

@@ -16,6 +16,7 @@ from scipy.stats import binom
 
 from .defaults import DEFAULT_THRESHOLD, RESPONSE_COUNT
 from .keyed import keyed_signs
+from .params import check_threshold
 
 
 def correlation(a: np.ndarray, b: np.ndarray) -> float:
@@ -87,7 +88,12 @@ class Detection:
 
 def detect(extracted: np.ndarray, watermark: np.ndarray, *, threshold: float = DEFAULT_THRESHOLD,
            seed: int = 0) -> Detection:
-    """Compare extracted ±1 bits (k,) with the key's watermark (k,)."""
+    """Compare extracted ±1 bits (k,) with the key's watermark (k,).
+
+    ``threshold`` must be in (0, 1] (ParameterError otherwise): a threshold <= 0 would
+    call an unmarked mesh present, NaN would make every verdict absent.
+    """
+    threshold = check_threshold(threshold)
     extracted = np.where(np.asarray(extracted) > 0, 1, -1).astype(np.int8)
     corr = correlation(extracted, watermark)
     return Detection(

@@ -10,18 +10,33 @@ new one, never a part, and a command that promises several files leaves all or n
 An existing target is never replaced unless ``force``: the rename is then a hard link,
 which fails atomically when the target appeared meanwhile (``os.replace`` with
 ``force``). The rename itself is made durable by an fsync of the folder.
+
+A process killed with SIGKILL cannot clean up, so what it may leave is made harmless
+and is cleaned by the next run that checks the same target (``check_target``):
+
+* temporary files ``.<stem>.<pid>.<random>.tmp<ext>`` (hidden, never a target) whose
+  process is gone and that are older than this run are removed;
+* a group of several files is renamed under a commit journal
+  ``.<name>.meshmark-commit.json`` beside each target, listing every target and the
+  inode its new file has. Killed between two renames, it leaves the journal: the next
+  run removes exactly the files of that group that were renamed (same path, same
+  inode), so a rerun of the same command succeeds instead of failing on a half-written
+  result. The key is renamed last and removed first on rollback, so a key never
+  exists without the mesh it belongs to.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
+import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from .errors import FileError
 
-__all__ = ["FileSet", "atomic_write", "check_target"]
+__all__ = ["FileSet", "atomic_write", "check_target", "clean_leftovers"]
 
 Writer = Callable[[Path], None]
 """Writes a file's complete content at the (temporary) path it is given."""
@@ -39,6 +54,9 @@ def check_target(path: str | os.PathLike, *, force: bool = False,
     folder = p.parent if str(p.parent) else Path(".")
     if not folder.is_dir():
         raise FileError(f"cannot write {p}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise FileError(f"cannot write {p}: folder {folder} is not writable")
+    clean_leftovers(p)
     if p.is_dir():
         raise FileError(f"cannot write {p}: it is a directory")
     if p.exists() and not force:
@@ -54,6 +72,77 @@ def check_target(path: str | os.PathLike, *, force: bool = False,
     return p
 
 
+#: When this process started using meshmark.files: leftovers older than this and whose
+#: process is gone belong to a run that was killed.
+RUN_START = time.time()
+JOURNAL_SUFFIX = ".meshmark-commit.json"
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError, OverflowError):
+        return True  # someone else's process, or cannot tell: leave its files alone
+    return True
+
+
+def _journal_path(path: Path) -> Path:
+    return path.with_name(f".{path.name}{JOURNAL_SUFFIX}")
+
+
+def _stale(entry: os.DirEntry, pid_text: str) -> bool:
+    try:
+        old = entry.stat(follow_symlinks=False).st_mtime < RUN_START
+    except OSError:
+        return False
+    return old and pid_text.isdigit() and not _alive(int(pid_text))
+
+
+def clean_leftovers(path: str | os.PathLike) -> None:
+    """Remove what a killed run left for target ``path``: its stale temporary files, and
+    the files of an interrupted group commit (see the module docstring). Never raises."""
+    p = Path(path)
+    folder = p.parent if str(p.parent) else Path(".")
+    prefix, suffix = f".{p.stem}.", ".tmp" + p.suffix
+    try:
+        with os.scandir(folder) as entries:
+            for entry in entries:
+                name = entry.name
+                if name.startswith(prefix) and name.endswith(suffix):
+                    middle = name[len(prefix):-len(suffix)].split(".")
+                    if len(middle) == 2 and _stale(entry, middle[0]):
+                        os.unlink(entry.path)
+    except OSError:
+        pass
+    journal = _journal_path(p)
+    try:
+        doc = json.loads(journal.read_text(encoding="utf-8"))
+        if not (journal.stat().st_mtime < RUN_START and not _alive(int(doc["pid"]))):
+            return
+        targets = [(Path(t), int(ino)) for t, ino in doc["targets"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        return
+    def ours(t: Path, ino: int) -> bool:
+        try:
+            return t.stat().st_ino == ino
+        except OSError:
+            return False
+
+    try:
+        if not ours(*targets[-1]):  # the last rename did not happen: undo the others
+            for t, ino in reversed(targets):
+                if ours(t, ino):
+                    t.unlink()
+        for t, _ in targets:
+            _journal_path(t).unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
 def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
@@ -63,7 +152,7 @@ def _umask() -> int:
 def _temp_path(path: Path) -> Path:
     """An empty temporary file next to ``path`` with its extension, and the permissions
     a plainly created file gets (mkstemp makes it 0600)."""
-    fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp" + path.suffix,
+    fd, name = tempfile.mkstemp(prefix=f".{path.stem}.{os.getpid()}.", suffix=".tmp" + path.suffix,
                                 dir=path.parent if str(path.parent) else ".")
     try:
         os.fchmod(fd, 0o666 & ~_umask())
@@ -126,11 +215,22 @@ class FileSet:
         return p
 
     def add(self, path: str | os.PathLike, writer: Writer) -> Path:
+        """Write ``path``'s content under a temporary name now (renamed at ``commit``).
+
+        Raises FileError (one line naming the file) when it cannot be written: no
+        permission, a full disk, a folder that vanished.
+        """
         p = self.check(path)
-        tmp = _temp_path(p)
+        try:
+            tmp = _temp_path(p)
+        except OSError as exc:
+            raise FileError(f"cannot write {p}: {exc.strerror or exc}") from None
         self._pending.append((p, tmp))
-        writer(tmp)
-        _fsync(tmp)
+        try:
+            writer(tmp)
+            _fsync(tmp)
+        except OSError as exc:
+            raise FileError(f"cannot write {p}: {exc.strerror or exc}") from None
         return p
 
     def add_bytes(self, path: str | os.PathLike, data: bytes | str) -> Path:
@@ -138,18 +238,42 @@ class FileSet:
         return self.add(path, lambda tmp: tmp.write_bytes(payload))
 
     def commit(self) -> list[Path]:
-        for path, tmp in self._pending:
-            _commit(tmp, path, self.force)
-            self._committed.append(path)
+        """Rename every file onto its target, in the order added (the key last)."""
+        try:
+            journals = self._write_journals() if len(self._pending) > 1 else []
+            for path, tmp in self._pending:
+                _commit(tmp, path, self.force)
+                self._committed.append(path)
+        except OSError as exc:
+            raise FileError(f"cannot write {exc.filename or 'the output'}: "
+                            f"{exc.strerror or exc}") from None
+        for journal in journals:
+            journal.unlink(missing_ok=True)
         self._done = True
         return list(self._committed)
 
+    def _write_journals(self) -> list[Path]:
+        """One commit journal beside each target (see the module docstring)."""
+        doc = json.dumps({"pid": os.getpid(), "targets": [
+            [os.path.abspath(path), os.stat(tmp).st_ino] for path, tmp in self._pending]})
+        journals = []
+        for path, _ in self._pending:
+            journal = _journal_path(path)
+            tmp = _temp_path(journal)
+            tmp.write_text(doc, encoding="utf-8")
+            _fsync(tmp)
+            os.replace(tmp, journal)
+            journals.append(journal)
+        return journals
+
     def rollback(self) -> None:
-        """Remove what this set wrote: temporary files, and targets already renamed."""
-        for path, tmp in self._pending:
+        """Remove what this set wrote: temporary files, and targets already renamed —
+        in reverse order, so the key (renamed last) goes first."""
+        for path, tmp in reversed(self._pending):
             tmp.unlink(missing_ok=True)
             if path in self._committed:
                 path.unlink(missing_ok=True)
+            _journal_path(path).unlink(missing_ok=True)
         self._committed.clear()
 
     def __enter__(self) -> FileSet:

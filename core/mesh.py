@@ -12,6 +12,7 @@ import hashlib
 import numpy as np
 import scipy.sparse as sp
 
+from .defaults import MAX_COORDINATE
 from .errors import MeshError
 
 
@@ -19,7 +20,9 @@ def validate_mesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     """Check and convert a mesh; return ``(V float64 (m,3), F int64 (t,3))``.
 
     Raises ``MeshError`` with one clear sentence for: wrong shapes, non-finite
-    coordinates, face indices out of range, no usable face, a zero-size mesh.
+    coordinates or coordinates beyond ``defaults.MAX_COORDINATE`` (squared distances and
+    the key's fingerprint would overflow), face indices out of range, no usable face,
+    a zero-size mesh.
     Faces that repeat a vertex index are kept (they only add self-loops, which the
     edge routines drop).
     """
@@ -45,6 +48,9 @@ def validate_mesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]
         raise MeshError(
             f"face indices must lie in [0, {len(V) - 1}], found {int(F.min())}..{int(F.max())}"
         )
+    if float(np.abs(V).max()) > MAX_COORDINATE:
+        raise MeshError(f"vertex coordinates reach {float(np.abs(V).max()):.3g}; meshmark "
+                        f"handles |coordinates| up to {MAX_COORDINATE:g} (rescale the mesh)")
     proper = (F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])
     if not proper.any():
         raise MeshError("every face repeats a vertex: the mesh has no usable triangle")

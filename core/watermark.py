@@ -12,6 +12,7 @@ V_W = V + α B_band W_d (1,1,1); ``tests/test_paper_steps.py`` checks the two ag
 from __future__ import annotations
 
 import datetime as _dt
+import secrets
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -40,6 +41,15 @@ from .mesh import (
     unique_edges,
     validate_mesh,
     vertex_normals,
+)
+from .params import (
+    check_band,
+    check_bits,
+    check_message,
+    check_patch_size,
+    check_seed,
+    check_strength,
+    check_tangent,
 )
 from .partition import local_laplacian, partition_vertices, submesh_edges, submesh_vertices
 from .schemes import Scheme, SlotLayout, band_count, get_scheme, slot_layout
@@ -115,9 +125,19 @@ def tangent_gain(tau: np.ndarray, used: np.ndarray, tangent: float) -> float:
 
 
 def _check_strength(strength: float) -> float:
-    if not (strength > 0.0 and np.isfinite(strength)):
-        raise ParameterError(f"strength must be a positive number, got {strength}")
-    return float(strength)
+    return check_strength(strength)
+
+
+def _fresh_seed(seed: int | None) -> int:
+    """The caller's seed, or a fresh secret one: a default seed would let anyone who knows
+    it regenerate the watermark (two default embeddings would be byte-identical)."""
+    return secrets.randbits(63) if seed is None else check_seed(seed)
+
+
+# The float64 displacement actually written may differ from the intended one by at most
+# this fraction (RMS): below it the strength is too small for the coordinates' magnitude
+# (a mesh far from the origin, or a tiny strength) and the mark would not be readable.
+MAX_ROUNDING_ERROR = 0.01
 
 
 @dataclass
@@ -147,13 +167,24 @@ class PreparedMark:
         alpha = strength * self.diagonal
         V_w = self.V.copy()
         u = self.used
-        V_w[u] += ((alpha * self.factor[u]) * self.field[u])[:, None] * self.direction[u]
+        move = ((alpha * self.factor[u]) * self.field[u])[:, None] * self.direction[u]
+        V_w[u] += move
+        # what float64 kept of the displacement: a strength whose move is lost in the
+        # coordinates' rounding writes a mark that its own verify cannot read
+        size = float(np.sqrt((move ** 2).sum()))
+        lost = float(np.sqrt(((V_w[u] - self.V[u] - move) ** 2).sum()))
+        if not size > 0 or not np.isfinite(size) or lost > MAX_ROUNDING_ERROR * size:
+            raise ParameterError(
+                f"strength {strength:g} is too small for this mesh: its displacement is "
+                "lost in the rounding of the coordinates (is the mesh far from the "
+                "origin?); use a larger strength")
         key = Key(strength=strength, alpha=alpha, **self.key_fields,
                   created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"))
         return V_w, key
 
 
-def prepare_mark(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BITS,
+def prepare_mark(V: np.ndarray, F: np.ndarray, *, seed: int | None = None,
+                 bits: int = DEFAULT_BITS,
                  message: str | None = None, patch_size: int = DEFAULT_PATCH_SIZE,
                  band: float = DEFAULT_BAND, scheme: str = DEFAULT_SCHEME,
                  adaptive: bool | np.ndarray | None = None, tangent: float | None = None,
@@ -165,14 +196,12 @@ def prepare_mark(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEF
     """
     V, F = validate_mesh(V, F)
     sch = get_scheme(scheme)
-    if not (0.0 < band <= 1.0):
-        raise ParameterError(f"band must be a fraction in (0, 1], got {band}")
-    if patch_size < 8:
-        raise ParameterError(f"patch size must be at least 8 vertices, got {patch_size}")
+    seed = _fresh_seed(seed)
+    band = check_band(band)
+    patch_size = check_patch_size(patch_size)
     if tangent is None:
         tangent = DEFAULT_TANGENT if sch.direction == "normal" else 0.0
-    if not (np.isfinite(tangent) and tangent >= 0.0):
-        raise ParameterError(f"tangent must be a number >= 0, got {tangent}")
+    tangent = check_tangent(tangent)
     if tangent > 0 and sch.direction != "normal":
         raise ParameterError(f"the {sch.name!r} scheme already moves vertices along x, y and "
                              "z; tangent applies to the 'meshmark' scheme only")
@@ -180,11 +209,9 @@ def prepare_mark(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEF
     if message is not None:
         from .payload import encode_message
 
-        watermark, ecc_info = encode_message(message)
+        watermark, ecc_info = encode_message(check_message(message))
     else:
-        if bits < 2:
-            raise ParameterError(f"bits must be at least 2, got {bits}")
-        watermark = keyed_signs(seed, "watermark", bits)
+        watermark = keyed_signs(seed, "watermark", check_bits(bits))
     k = len(watermark)
 
     labels = partition_vertices(F, len(V), patch_size=patch_size, seed=seed, V_for_fallback=V)
@@ -233,7 +260,7 @@ def prepare_mark(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEF
                         bbox_diagonal(V, used), key_fields)
 
 
-def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BITS,
+def embed(V: np.ndarray, F: np.ndarray, *, seed: int | None = None, bits: int = DEFAULT_BITS,
           message: str | None = None, strength: float = DEFAULT_STRENGTH,
           patch_size: int = DEFAULT_PATCH_SIZE, band: float = DEFAULT_BAND,
           scheme: str = DEFAULT_SCHEME, adaptive: bool | np.ndarray | None = None,
@@ -242,8 +269,10 @@ def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BI
     """Watermark a mesh. Returns ``(V_w (m,3) float64, key)``; V_w keeps the vertex order.
 
     V: (m, 3) float64 positions; F: (t, 3) int64 triangles.
-    seed: secret integer; it determines the watermark bits (unless ``message`` is given),
-    the METIS seed, the chips and the interleaving.
+    seed: secret integer in [0, 2**63); it determines the watermark bits (unless
+    ``message`` is given), the METIS seed, the chips and the interleaving. None (the
+    default) draws a fresh secret one (``secrets.randbits(63)``); it is recorded in the
+    key. Pass one only for reproducible tests.
     bits: watermark length k. message: text payload (protected by an error-correcting
     code; sets k). strength: α as a fraction of the bounding-box diagonal.
     band: fraction of each sub-mesh's spectrum (lowest frequencies) that carries the mark.
@@ -253,6 +282,10 @@ def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BI
     tangent: ``meshmark`` scheme only — RMS of the displacement along a keyed tangent field
     relative to the normal one (default ``DEFAULT_TANGENT``; 0 for a purely normal mark).
     progress: called as progress(done, total) over the sub-meshes.
+
+    Raises ParameterError for an option outside its range (``meshmark.params``; the
+    message names the range), MeshError for an unusable mesh, PayloadError when the mesh
+    is too small for the payload.
     """
     _check_strength(strength)  # before the eigen-solves
     return prepare_mark(V, F, seed=seed, bits=bits, message=message, patch_size=patch_size,

@@ -53,6 +53,10 @@ SUBDIVISION_KINDS: dict[str, str | None] = {
 }
 
 
+#: Retopology edge lengths accepted (× the mean edge length): the face count grows as
+#: 1/level², so a tiny level would ask MeshLab for billions of faces.
+RETOPOLOGY_RANGE = (0.25, 100.0)
+
 # --------------------------------------------------------------------------- helpers
 
 
@@ -150,11 +154,9 @@ def retopology(V: np.ndarray, F: np.ndarray, level: float = 1.0, seed: int = 0) 
     Hausdorff distance is ~1.7 % of the bounding-box diagonal (about one mean edge
     length), the RMS distance ~0.09 %; more iterations round more (5: 2.9 %). A vertex
     MeshLab cannot move (cow has one, non-manifold) stays put.
-    Deterministic (``seed`` ignored). level > 0.
+    Deterministic (``seed`` ignored). level in ``RETOPOLOGY_RANGE``.
     """
-    f = core.number_level(level, "retopology")
-    if f <= 0:
-        raise MeshmarkError(f"retopology: level must be positive, got {level!r}")
+    f = core.number_level(level, "retopology", lo=RETOPOLOGY_RANGE[0], hi=RETOPOLOGY_RANGE[1])
     ms = _meshset(V, F)
     length = f * mean_edge_length(V, F)
     if length <= 0:

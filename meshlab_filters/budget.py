@@ -13,6 +13,8 @@ import numpy as np
 import meshmark
 from meshlab_filters.distance import strength_for_budget
 from meshmark.defaults import STRENGTH_RANGE
+from meshmark.errors import ParameterError
+from meshmark.params import check_max_mrms
 from meshmark.usecases import Budget
 from meshmark.watermark import PreparedMark, prepare_mark
 
@@ -21,10 +23,15 @@ def mrms_budget(max_mrms: float) -> Budget:
     """The ``budget`` of ``meshmark.usecases.embed_and_save`` for an MRMS limit (% of the
     bounding-box diagonal): returns (strength, achieved MRMS %)."""
 
+    max_mrms = check_max_mrms(max_mrms)  # ParameterError naming the range, before any work
+
     def choose(prepared: PreparedMark) -> tuple[float, float]:
-        s, achieved = strength_for_budget(lambda s: prepared.apply(s)[0], prepared.V,
-                                          prepared.F, max_mrms, lo=STRENGTH_RANGE[0],
-                                          hi=STRENGTH_RANGE[1])
+        try:
+            s, achieved = strength_for_budget(lambda s: prepared.apply(s)[0], prepared.V,
+                                              prepared.F, max_mrms, lo=STRENGTH_RANGE[0],
+                                              hi=STRENGTH_RANGE[1])
+        except ValueError as exc:  # e.g. even the lowest strength exceeds the budget
+            raise ParameterError(f"max MRMS {max_mrms:g} %: {exc}") from None
         return float(s), float(achieved)
 
     return choose

@@ -22,7 +22,9 @@ out-of-range indices without a word (measured on pymeshlab 2025.7); load files w
 
 from __future__ import annotations
 
+import functools
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -31,8 +33,9 @@ import pymeshlab
 
 import meshmark
 from meshmark import defaults
-from meshmark.errors import MeshError
+from meshmark.errors import FileError, MeshError, MeshmarkError
 from meshmark.files import check_target
+from meshmark.params import check_threshold
 
 __all__ = ["arrays_to_mesh", "embed_watermark", "mesh_to_arrays", "verify_watermark"]
 
@@ -89,7 +92,30 @@ def _layer(ms: pymeshlab.MeshSet, mesh_id: int, what: str) -> pymeshlab.Mesh:
     return ms.mesh(int(mesh_id))
 
 
-def embed_watermark(ms: pymeshlab.MeshSet, *, key_path: str | os.PathLike, seed: int = 0,
+def _one_error(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """The filters' error rule: every failure is a MeshmarkError with a one-line message
+    (a file error is a FileError; anything unexpected an ``internal error``), like the
+    command line's exit 2/3."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except MeshmarkError:
+            raise
+        except OSError as exc:
+            names = " ".join(str(n) for n in (exc.filename, exc.filename2) if n is not None)
+            raise FileError(f"cannot access {names}: {exc.strerror or exc}".replace(
+                "access :", "access:")) from exc
+        except Exception as exc:  # noqa: BLE001 - the filters raise MeshmarkError only
+            raise MeshmarkError(f"internal error: {type(exc).__name__}: {exc}") from exc
+
+    return wrapper
+
+
+@_one_error
+def embed_watermark(ms: pymeshlab.MeshSet, *, key_path: str | os.PathLike,
+                    seed: int | None = None,
                     bits: int = defaults.DEFAULT_BITS, message: str | None = None,
                     strength: float | None = None, max_mrms: float | None = None,
                     patch_size: int = defaults.DEFAULT_PATCH_SIZE,
@@ -112,8 +138,10 @@ def embed_watermark(ms: pymeshlab.MeshSet, *, key_path: str | os.PathLike, seed:
     Args:
         ms: the MeshSet; its current mesh is the original.
         key_path: where the JSON key goes.
-        seed, bits, message, patch_size, band, scheme, adaptive, tangent: see
-            ``meshmark.embed``.
+        seed: the secret seed; None (the default) draws a fresh secret one, recorded in
+            the key (and returned). Give one only for reproducible tests.
+        bits, message, patch_size, band, scheme, adaptive, tangent: see
+            ``meshmark.embed`` (out-of-range values raise ParameterError naming the range).
         strength: α as a fraction of the bounding-box diagonal; None = the core default.
         max_mrms: instead of ``strength``, the strongest mark whose MRMS (% of the bbox
             diagonal) stays within this budget.
@@ -168,6 +196,7 @@ def embed_watermark(ms: pymeshlab.MeshSet, *, key_path: str | os.PathLike, seed:
     }
 
 
+@_one_error
 def verify_watermark(ms: pymeshlab.MeshSet, *, original_id: int, suspect_id: int,
                      key_path: str | os.PathLike,
                      threshold: float = defaults.DEFAULT_THRESHOLD) -> dict[str, Any]:
@@ -184,6 +213,7 @@ def verify_watermark(ms: pymeshlab.MeshSet, *, original_id: int, suspect_id: int
         MeshError: no such layer; KeyFormatError: missing or corrupt key;
         KeyMismatchError: the key belongs to another original.
     """
+    threshold = check_threshold(threshold)  # before any work
     key = meshmark.Key.load(Path(key_path))  # KeyFormatError if missing or corrupt
     V0, F0 = mesh_to_arrays(_layer(ms, original_id, "original_id"))
     Vs, Fs = mesh_to_arrays(_layer(ms, suspect_id, "suspect_id"))

@@ -463,7 +463,7 @@ def test_atomic_write_keeps_the_old_file_when_the_write_fails(
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(os, "fsync", broken_fsync)
-    with pytest.raises(OSError, match="No space"):
+    with pytest.raises(FileError, match="No space"):
         atomic_write(path, "new", force=True)
     assert path.read_text() == "old"
     assert os.listdir(tmp_path) == ["key.json"]

@@ -78,6 +78,9 @@ SPARSE_EIGSH_WARN_R = 500
 #: Beyond SPARSE_EIGSH_MAX_R, dense eigh is still used up to this many vertices; above
 #: it the attack is refused (simplify first: the paper uses 10,000 faces).
 DENSE_EIGH_HARD_LIMIT = 10000
+#: Most smoothing iterations an attack runs (a level is untrusted input: 1e12 iterations
+#: would run for days). The benchmark's largest is 50.
+MAX_ITERATIONS = 10000
 
 
 # --------------------------------------------------------------------------- helpers
@@ -121,14 +124,17 @@ def dbar(V: np.ndarray, F: np.ndarray) -> float:
     return mean_centroid_distance(V, mask)
 
 
-def number_level(level: Any, name: str, *, lo: float = 0.0, integer: bool = False) -> float:
-    """``level`` as a float, checked finite, >= lo and (if asked) integral; else MeshmarkError."""
+def number_level(level: Any, name: str, *, lo: float = 0.0, integer: bool = False,
+                 hi: float = math.inf) -> float:
+    """``level`` as a float, checked finite, in [lo, hi] and (if asked) integral; else
+    MeshmarkError naming the range."""
     try:
         x = float(level)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise MeshmarkError(f"{name}: level must be a number, got {level!r}") from None
-    if not math.isfinite(x) or x < lo:
-        raise MeshmarkError(f"{name}: level must be a finite number >= {lo:g}, got {level!r}")
+    if not math.isfinite(x) or x < lo or x > hi:
+        valid = f"in [{lo:g}, {hi:g}]" if math.isfinite(hi) else f">= {lo:g}"
+        raise MeshmarkError(f"{name}: level must be a finite number {valid}, got {level!r}")
     if integer and x != int(x):
         raise MeshmarkError(f"{name}: level must be an integer, got {level!r}")
     return x
@@ -213,7 +219,7 @@ def smoothing(V: np.ndarray, F: np.ndarray, level: int = 10, seed: int = 0) -> M
     Deterministic (``seed`` ignored). Faces unchanged.
     """
     V, F = coerce_mesh(V, F)
-    n = int(number_level(level, "smoothing", integer=True))
+    n = int(number_level(level, "smoothing", integer=True, hi=MAX_ITERATIONS))
     return _laplacian_smooth(V, F, n, 0.1), F
 
 
@@ -224,7 +230,7 @@ def umbrella_smoothing(V: np.ndarray, F: np.ndarray, level: int = 10, seed: int 
     iterations (Jacobi updates: all vertices at once). Deterministic. Faces unchanged.
     """
     V, F = coerce_mesh(V, F)
-    n = int(number_level(level, "umbrella_smoothing", integer=True))
+    n = int(number_level(level, "umbrella_smoothing", integer=True, hi=MAX_ITERATIONS))
     return _laplacian_smooth(V, F, n, 1.0), F
 
 

@@ -63,6 +63,7 @@ from ..errors import MeshError
 from ..files import FileSet, Writer
 from . import obj, off, ply
 from .common import (
+    MAX_FILE_BYTES,
     BinaryPlyLayout,
     LoadedMesh,
     TextLayout,
@@ -72,10 +73,13 @@ from .common import (
     ext_of,
     fail,
     patch_text,
+    read_regular_file,
+    regular_file_size,
 )
 
 __all__ = [
     "FORMATS",
+    "MAX_FILE_BYTES",
     "Fallback",
     "LoadedMesh",
     "NATIVE_FORMATS",
@@ -118,43 +122,38 @@ def _no_fallback(path: Path, ext: str, verb: str) -> MeshError:
                      "MeshLab side, meshlab_filters.io)")
 
 
-def load_mesh(path: str | os.PathLike, *, fallback: Fallback | None = None) -> LoadedMesh:
+def load_mesh(path: str | os.PathLike, *, fallback: Fallback | None = None,
+              max_bytes: int | None = None) -> LoadedMesh:
     """Read a triangle/polygon mesh file.
 
     Args:
         path: OBJ, OFF, PLY, or a format ``fallback`` reads.
         fallback: reader/writer for the other formats (None: refuse them).
+        max_bytes: largest file accepted (default ``MAX_FILE_BYTES``, 4 GiB); a file is
+            untrusted input, and its size bounds what reading it may cost.
 
     Returns:
         LoadedMesh with V (m, 3) float64 = the file's vertex records in order (unreferenced
         ones included) and F (t, 3) int64 triangles.
 
     Raises:
-        MeshError: one line naming the file: missing, a directory, empty, unreadable or
-            truncated, unknown extension, non-finite coordinates, no faces, or face
-            indices out of range.
+        MeshError: one line naming the file: missing, a directory, a FIFO, socket or
+            device (never opened), larger than ``max_bytes``, empty, unreadable or
+            truncated, element counts the file size cannot hold, unknown extension,
+            non-finite or too large coordinates, no faces, or face indices out of range.
     """
     p = Path(path)
-    if not p.exists():
-        raise fail(p, "file does not exist")
-    if p.is_dir():
-        raise fail(p, "it is a directory, not a file")
+    limit = MAX_FILE_BYTES if max_bytes is None else int(max_bytes)
+    size = regular_file_size(p, limit, fail)
     ext = ext_of(p)
     if not ext:
         raise fail(p, "no file extension, so the format is unknown")
-    try:
-        size = p.stat().st_size
-    except OSError as exc:
-        raise fail(p, exc.strerror or str(exc)) from None
     if size == 0:
         raise fail(p, "file is empty")
     fmt = FORMATS.get(ext)
     mesh = None
     if fmt is not None:
-        try:
-            raw = p.read_bytes()
-        except OSError as exc:
-            raise fail(p, exc.strerror or str(exc)) from None
+        raw = read_regular_file(p, limit, fail)
         try:
             mesh = fmt.read(raw, p)
         except Unsupported:

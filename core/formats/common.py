@@ -4,14 +4,72 @@ bad file into one line naming it."""
 
 from __future__ import annotations
 
+import os
 import re
+import stat
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import MeshError
+from ..defaults import MAX_COORDINATE
+from ..errors import MeshError, MeshmarkError
+
+#: Largest mesh file read (bytes). Reading costs a few times the file size in memory;
+#: callers with bigger trusted files pass ``load_mesh(..., max_bytes=...)``.
+MAX_FILE_BYTES = 4 * 2**30
+
+
+def regular_file_size(path: Path, limit: int,
+                      error: Callable[[Path, str], MeshmarkError]) -> int:
+    """Size of ``path`` (bytes) if it is a regular file of at most ``limit`` bytes.
+
+    Checked with ``stat`` before anything opens it: a FIFO would block the reader
+    forever and a device (``/dev/zero``, also behind a symlink) never ends. Raises
+    ``error(path, reason)`` otherwise.
+    """
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise error(path, "file does not exist") from None
+    except OSError as exc:
+        raise error(path, exc.strerror or str(exc)) from None
+    if stat.S_ISDIR(st.st_mode):
+        raise error(path, "it is a directory, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        raise error(path, "not a regular file (a FIFO, socket or device is not read)")
+    if st.st_size > limit:
+        raise error(path, f"file is {st.st_size:,} bytes, larger than the limit of "
+                          f"{limit:,} bytes")
+    return int(st.st_size)
+
+
+def read_regular_file(path: Path, limit: int,
+                      error: Callable[[Path, str], MeshmarkError]) -> bytes:
+    """The bytes of regular file ``path``, at most ``limit`` of them, else ``error``.
+
+    Opened non-blocking and checked again on the open descriptor (the path may have
+    been swapped for a FIFO since ``regular_file_size``); the read itself is bounded.
+    """
+    regular_file_size(path, limit, error)
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except OSError as exc:
+        raise error(path, exc.strerror or str(exc)) from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise error(path, "not a regular file (a FIFO, socket or device is not read)")
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            data = fh.read(limit + 1)
+    except OSError as exc:
+        raise error(path, exc.strerror or str(exc)) from None
+    finally:
+        os.close(fd)
+    if len(data) > limit:
+        raise error(path, f"file is larger than the limit of {limit:,} bytes")
+    return data
 
 
 @dataclass(frozen=True)
@@ -118,7 +176,8 @@ def triangulate(counts: np.ndarray, flat: np.ndarray, path: Path) -> np.ndarray:
 
 
 def check_mesh(V: np.ndarray, F: np.ndarray, path: Path) -> None:
-    """Raise MeshError for NaN/inf coordinates, no faces or face indices out of range."""
+    """Raise MeshError for NaN/inf coordinates, |coordinates| beyond ``MAX_COORDINATE``,
+    no faces or face indices out of range."""
     finite = np.isfinite(V).all(axis=1)
     if not finite.all():
         bad = int(np.flatnonzero(~finite)[0])
@@ -127,6 +186,9 @@ def check_mesh(V: np.ndarray, F: np.ndarray, path: Path) -> None:
             f"vertex {bad + 1} has a non-finite coordinate {V[bad].tolist()} "
             f"({int((~finite).sum())} such {'vertex' if (~finite).sum() == 1 else 'vertices'})",
         )
+    if V.size and float(np.abs(V).max()) > MAX_COORDINATE:
+        raise fail(path, f"vertex coordinates reach {float(np.abs(V).max()):.3g}; meshmark "
+                         f"handles |coordinates| up to {MAX_COORDINATE:g} (rescale the mesh)")
     if F.shape[0] == 0:
         raise fail(path, "it has no faces (a point cloud or polyline cannot be watermarked)")
     bad_mask = (F < 0) | (F >= V.shape[0])

@@ -62,19 +62,61 @@ def _parse_ply_header(raw: bytes, path: Path) -> tuple[str, list[_PlyElement], i
             if tok[0] == "format":
                 fmt = tok[1]
             elif tok[0] == "element":
-                elements.append(_PlyElement(tok[1], int(tok[2])))
+                count = int(tok[2])
+                if count < 0:
+                    raise fail(path, f"PLY element '{tok[1]}' declares a negative count "
+                                     f"{count}")
+                elements.append(_PlyElement(tok[1], count))
             elif tok[0] == "property" and tok[1] == "list":
-                elements[-1].props.append(
-                    _PlyProp(tok[4], _PLY_TYPES[tok[3]], _PLY_TYPES[tok[2]]))
+                count_type = _PLY_TYPES[tok[2]]
+                if count_type[0] not in "iu":
+                    raise fail(path, f"PLY list '{tok[4]}' has a non-integer count type "
+                                     f"{tok[2]!r}")
+                elements[-1].props.append(_PlyProp(tok[4], _PLY_TYPES[tok[3]], count_type))
             elif tok[0] == "property":
                 elements[-1].props.append(_PlyProp(tok[2], _PLY_TYPES[tok[1]]))
             else:
                 raise ValueError(line)
+        except MeshError:
+            raise
         except (IndexError, KeyError, ValueError):
             raise fail(path, f"bad PLY header line {line!r}") from None
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
         raise fail(path, f"unknown PLY format {fmt!r}")
+    _check_counts(fmt, elements, len(raw) - end.end(), path)
     return fmt, elements, end.end()
+
+
+def _check_counts(fmt: str, elements: list[_PlyElement], body_bytes: int, path: Path) -> None:
+    """Refuse element counts the file's body cannot hold, before anything is allocated.
+
+    A binary record takes at least its scalar fields plus its list counts (a list may be
+    empty); an ASCII record at least one character and one separator per property.
+    """
+    need = 0
+    for el in elements:
+        if fmt == "ascii":
+            per = 2 * max(len(el.props), 1)
+        else:
+            per = sum(np.dtype(p.count_dtype or p.dtype).itemsize for p in el.props)
+        need += per * el.count
+        if need > body_bytes:
+            raise fail(path, f"PLY header declares {el.count:,} '{el.name}' records, more "
+                             f"than the file's {body_bytes:,} body bytes can hold "
+                             "(truncated or corrupt)")
+
+
+def _list_length(raw: bytes, pos: int, p: _PlyProp, order: str, el: _PlyElement,
+                 path: Path) -> int:
+    """The length n of the binary list at byte ``pos``: 0 <= n and its items fit the file."""
+    size = np.dtype(p.count_dtype).itemsize
+    if pos + size > len(raw):
+        raise fail(path, f"PLY element '{el.name}' is cut short (truncated?)")
+    n = int(np.frombuffer(raw, order + p.count_dtype, 1, pos)[0])
+    if n < 0 or pos + size + n * np.dtype(p.dtype).itemsize > len(raw):
+        raise fail(path, f"PLY element '{el.name}' has a list of {n} items that the file "
+                          "cannot hold (truncated or corrupt)")
+    return n
 
 
 def _scalar_dtype(el: _PlyElement, order: str) -> np.dtype:
@@ -101,11 +143,13 @@ def _read_binary_element(raw: bytes, pos: int, el: _PlyElement, order: str, path
     try:
         for p in el.props:
             if p.count_dtype:
-                n = int(np.frombuffer(raw, order + p.count_dtype, 1, q)[0])
+                n = _list_length(raw, q, p, order, el, path)
                 first_lens.append(n)
                 q += np.dtype(p.count_dtype).itemsize + n * np.dtype(p.dtype).itemsize
             else:
                 q += np.dtype(p.dtype).itemsize
+    except MeshError:
+        raise
     except ValueError:
         raise fail(path, f"PLY element '{el.name}' is cut short (truncated?)") from None
     fields, it = [], iter(first_lens)
@@ -135,7 +179,7 @@ def _read_binary_element(raw: bytes, pos: int, el: _PlyElement, order: str, path
         for _ in range(el.count):
             for p in el.props:
                 if p.count_dtype:
-                    n = int(np.frombuffer(raw, order + p.count_dtype, 1, pos)[0])
+                    n = _list_length(raw, pos, p, order, el, path)
                     pos += np.dtype(p.count_dtype).itemsize
                     cols[p.name].append(np.frombuffer(raw, order + p.dtype, n, pos))
                     lens[p.name].append(n)
@@ -143,6 +187,8 @@ def _read_binary_element(raw: bytes, pos: int, el: _PlyElement, order: str, path
                 else:
                     cols[p.name].append(np.frombuffer(raw, order + p.dtype, 1, pos)[0])
                     pos += np.dtype(p.dtype).itemsize
+    except MeshError:
+        raise
     except ValueError:
         raise fail(path, f"PLY element '{el.name}' is cut short (truncated?)") from None
     out = {}
@@ -184,7 +230,7 @@ def _read_ascii_element(lines: list[bytes], line_ids: list[int], el: _PlyElement
             for p in el.props:
                 if p.count_dtype:
                     n = int(t[j])
-                    if j + 1 + n > len(t):
+                    if n < 0 or j + 1 + n > len(t):
                         raise IndexError
                     cols[p.name].extend(t[j + 1:j + 1 + n])
                     lens[p.name].append(n)

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import secrets
 from pathlib import Path
 from typing import Any
 
-from meshlab_filters.cli.options import Progress, parse_seed, positive
-from meshmark import defaults
+from meshlab_filters.cli.options import Progress, checked, parse_seed
+from meshmark import defaults, params
 from meshmark.files import check_target
 
 
@@ -21,29 +20,39 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=parse_seed, default=None,
                    help="secret seed (default: a fresh random one, stored in the key)")
     payload = p.add_mutually_exclusive_group()
-    payload.add_argument("--bits", type=positive(int), default=defaults.DEFAULT_BITS,
-                         help=f"watermark length k (default {defaults.DEFAULT_BITS})")
-    payload.add_argument("--message", help="text payload (owner id, …), error-protected")
+    payload.add_argument("--bits", type=checked(params.check_bits),
+                         default=defaults.DEFAULT_BITS,
+                         help=f"watermark length k, {defaults.BITS_RANGE[0]}.."
+                              f"{defaults.BITS_RANGE[1]} (default {defaults.DEFAULT_BITS})")
+    payload.add_argument("--message", type=checked(params.check_message),
+                         help="text payload (owner id, …), error-protected, at most "
+                              "255 bytes of UTF-8")
     level = p.add_mutually_exclusive_group()
-    level.add_argument("--strength", type=positive(float), default=None,
-                       help="strength as a fraction of the bounding-box diagonal "
+    level.add_argument("--strength", type=checked(params.check_strength), default=None,
+                       help="strength as a fraction of the bounding-box diagonal, "
+                            f"{defaults.STRENGTH_RANGE[0]:g}..{defaults.STRENGTH_RANGE[1]:g} "
                             f"(default {defaults.DEFAULT_STRENGTH})")
-    level.add_argument("--max-mrms", type=positive(float), default=None,
+    level.add_argument("--max-mrms", type=checked(params.check_max_mrms), default=None,
                        help="choose the strongest watermark whose MRMS (%% of the bbox "
-                            "diagonal) stays within this budget, e.g. 0.02")
-    p.add_argument("--patch-size", type=positive(int), default=defaults.DEFAULT_PATCH_SIZE,
-                   help=f"vertices per sub-mesh (default {defaults.DEFAULT_PATCH_SIZE})")
-    p.add_argument("--band", type=positive(float), default=defaults.DEFAULT_BAND,
+                            "diagonal) stays within this budget, e.g. 0.02 "
+                            f"({defaults.MAX_MRMS_RANGE[0]:g}..{defaults.MAX_MRMS_RANGE[1]:g})")
+    p.add_argument("--patch-size", type=checked(params.check_patch_size),
+                   default=defaults.DEFAULT_PATCH_SIZE,
+                   help=f"vertices per sub-mesh, {defaults.PATCH_SIZE_RANGE[0]}.."
+                        f"{defaults.PATCH_SIZE_RANGE[1]} "
+                        f"(default {defaults.DEFAULT_PATCH_SIZE})")
+    p.add_argument("--band", type=checked(params.check_band), default=defaults.DEFAULT_BAND,
                    help=f"low-frequency fraction of each spectrum that carries the mark "
                         f"(default {defaults.DEFAULT_BAND})")
     p.add_argument("--scheme", choices=defaults.SCHEME_NAMES, default=defaults.DEFAULT_SCHEME,
                    help="watermarking scheme")
     p.add_argument("--adaptive", action="store_true",
                    help="adaptive strength per sub-mesh from the diffusion measure (paper §4.2)")
-    p.add_argument("--tangent", type=positive(float, zero=True), default=None,
+    p.add_argument("--tangent", type=checked(params.check_tangent), default=None,
                    help="meshmark scheme: RMS of the displacement along the surface relative "
                         f"to the normal one (default {defaults.DEFAULT_TANGENT:.3g}; 0 keeps "
-                        "the mark purely normal, e.g. for textured models)")
+                        "the mark purely normal, e.g. for textured models; at most "
+                        f"{defaults.TANGENT_RANGE[1]:g})")
     p.add_argument("--force", action="store_true", help="overwrite existing output/key files")
     p.add_argument("--register", action="store_true",
                    help="also store the original and its key in the owner registry")
@@ -63,7 +72,6 @@ def cmd_embed(args: argparse.Namespace) -> int:
     for target in (out, key_path):  # before reading the mesh
         check_target(target, force=args.force, protect=[src])
     mesh = load_mesh(src)
-    seed = args.seed if args.seed is not None else secrets.randbelow(2**31)
     budget = None
     if args.max_mrms is not None:
         from meshlab_filters.budget import mrms_budget
@@ -82,7 +90,7 @@ def cmd_embed(args: argparse.Namespace) -> int:
                                                                   fallback=PYMESHLAB))],
         strength=args.strength, budget=budget, force=args.force, protect=[src], after=after,
         progress=Progress("embedding", enabled=None if not args.quiet else False),
-        seed=seed, bits=args.bits, message=args.message, patch_size=args.patch_size,
+        seed=args.seed, bits=args.bits, message=args.message, patch_size=args.patch_size,
         band=args.band, scheme=args.scheme, adaptive=args.adaptive or None,
         tangent=args.tangent)
     key, achieved, entry = outcome.key, outcome.distortion, outcome.after
@@ -90,7 +98,7 @@ def cmd_embed(args: argparse.Namespace) -> int:
                "bits": key.bits, "strength": key.strength, "alpha": key.alpha,
                "patches": key.n_patches, "mrms": achieved, "registered": entry}
     if args.json:
-        print(json.dumps(summary))
+        print(json.dumps(summary, allow_nan=False))
     elif not args.quiet:
         extra = f", MRMS {achieved:.4f} %" if achieved is not None else ""
         print(f"watermarked {src} -> {out} ({key.bits} bits, scheme {key.scheme}, "

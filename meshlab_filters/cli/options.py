@@ -51,3 +51,18 @@ def positive(kind: Callable[[str], Any], *, zero: bool = False) -> Callable[[str
         return x
 
     return parse
+
+
+def checked(check: Callable[[Any], Any]) -> Callable[[str], Any]:
+    """argparse type from a ``meshmark.params`` check: the same range and message as the
+    library's, reported before any file is read."""
+    from meshmark.errors import ParameterError
+
+    def parse(value: str) -> Any:
+        try:
+            return check(value)
+        except ParameterError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parse.__name__ = check.__name__.removeprefix("check_")  # argparse names it on errors
+    return parse

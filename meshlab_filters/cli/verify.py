@@ -7,8 +7,8 @@ import json
 from typing import Any
 
 import meshmark
-from meshlab_filters.cli.options import Progress
-from meshmark import defaults
+from meshlab_filters.cli.options import Progress, checked
+from meshmark import defaults, params
 from meshmark.errors import MeshmarkError
 
 
@@ -18,8 +18,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("meshes", nargs="+", metavar="MESH",
                    help="ORIGINAL SUSPECT (or only SUSPECT with --registry)")
     p.add_argument("--key", help="secret key file (JSON) of ORIGINAL")
-    p.add_argument("--threshold", type=float, default=defaults.DEFAULT_THRESHOLD,
-                   help="correlation threshold for 'present' "
+    p.add_argument("--threshold", type=checked(params.check_threshold),
+                   default=defaults.DEFAULT_THRESHOLD,
+                   help="correlation threshold for 'present', in (0, 1] "
                         f"(default {defaults.DEFAULT_THRESHOLD})")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--registry", default=None,
@@ -60,7 +61,7 @@ def report_verify(args: argparse.Namespace, result: Any, extra: dict | None = No
     if extra:
         doc.update(extra)
     if args.json:
-        print(json.dumps(doc))
+        print(json.dumps(doc, allow_nan=False))
     else:
         verdict = "PRESENT" if doc["present"] else "absent"
         line = (f"watermark {verdict}: correlation {doc['correlation']:.4f} "
