@@ -72,9 +72,11 @@ def check_target(path: str | os.PathLike, *, force: bool = False,
     return p
 
 
-#: When this process started using meshmark.files: leftovers older than this and whose
-#: process is gone belong to a run that was killed.
-RUN_START = time.time()
+#: A leftover (temporary file or commit journal) belongs to a killed run when the
+#: process named in it is gone and it was last modified more than this many seconds
+#: before the check: the age keeps a run on another machine (a shared folder, where its
+#: process id means nothing here) safe while it writes.
+STALE_AFTER = 2.0
 JOURNAL_SUFFIX = ".meshmark-commit.json"
 
 
@@ -94,12 +96,9 @@ def _journal_path(path: Path) -> Path:
     return path.with_name(f".{path.name}{JOURNAL_SUFFIX}")
 
 
-def _stale(entry: os.DirEntry, pid_text: str) -> bool:
-    try:
-        old = entry.stat(follow_symlinks=False).st_mtime < RUN_START
-    except OSError:
-        return False
-    return old and pid_text.isdigit() and not _alive(int(pid_text))
+def _stale(mtime: float, pid_text: str) -> bool:
+    return (mtime < time.time() - STALE_AFTER and pid_text.isdigit()
+            and not _alive(int(pid_text)))
 
 
 def clean_leftovers(path: str | os.PathLike) -> None:
@@ -114,14 +113,15 @@ def clean_leftovers(path: str | os.PathLike) -> None:
                 name = entry.name
                 if name.startswith(prefix) and name.endswith(suffix):
                     middle = name[len(prefix):-len(suffix)].split(".")
-                    if len(middle) == 2 and _stale(entry, middle[0]):
+                    if len(middle) == 2 and _stale(entry.stat(follow_symlinks=False).st_mtime,
+                                                   middle[0]):
                         os.unlink(entry.path)
     except OSError:
         pass
     journal = _journal_path(p)
     try:
         doc = json.loads(journal.read_text(encoding="utf-8"))
-        if not (journal.stat().st_mtime < RUN_START and not _alive(int(doc["pid"]))):
+        if not _stale(journal.stat().st_mtime, str(doc["pid"])):
             return
         targets = [(Path(t), int(ino)) for t, ino in doc["targets"]]
     except (OSError, ValueError, KeyError, TypeError):

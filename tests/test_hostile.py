@@ -155,7 +155,7 @@ def test_threshold_out_of_range_is_refused(work, capsys, value):
 
 
 def test_the_library_validates_the_same_ranges(work):
-    V, F = grid_mesh(12)
+    V, F = grid_mesh(20)
     for kwargs in (dict(strength=10.0), dict(strength=1e-320), dict(tangent=1e308),
                    dict(bits=10**18), dict(message="own\udcffer"), dict(seed=-1)):
         with pytest.raises(ParameterError):
@@ -167,7 +167,7 @@ def test_the_library_validates_the_same_ranges(work):
 
 
 def test_a_strength_lost_in_the_coordinates_rounding_is_refused():
-    V, F = grid_mesh(12)
+    V, F = grid_mesh(20)
     with pytest.raises(ParameterError, match="too small"):
         meshmark.embed(V + 1e12, F, seed=1, strength=1e-6)
 
@@ -205,7 +205,7 @@ def _key_variants(doc: dict) -> dict[str, str]:
     d["fingerprint"]["summary"] = ["a", "b"]
     out["summary"] = redigest(d)
     d = json.loads(text)
-    d["extra"] = {"a": [[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[1]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]}
+    d["extra"] = {"a": json.loads("[" * 40 + "1" + "]" * 40)}
     out["deep"] = redigest(d)
     return out
 
@@ -330,7 +330,7 @@ def test_the_use_case_rolls_back_when_the_after_step_fails(tmp_path):
     from meshmark.formats import mesh_writer
     from meshmark.usecases import Output, embed_and_save
 
-    V, F = grid_mesh(12)
+    V, F = grid_mesh(20)
     out, key = tmp_path / "o.obj", tmp_path / "k.json"
 
     def boom(_outcome):
@@ -360,6 +360,8 @@ main(sys.argv[2:])
 
 @pytest.mark.parametrize("renames_before_kill", [1])
 def test_kill_9_between_the_renames_then_the_rerun_succeeds(work, tmp_path, renames_before_kill):
+    from meshmark import files
+
     out, key = tmp_path / "o.obj", tmp_path / "k.json"
     argv = ["embed", str(work / "grid.obj"), str(out), "--key", str(key), "--seed", "3",
             "--quiet"]
@@ -367,6 +369,7 @@ def test_kill_9_between_the_renames_then_the_rerun_succeeds(work, tmp_path, rena
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == -signal.SIGKILL
     assert out.exists() and not key.exists()  # the mesh was renamed, the key not yet
+    time.sleep(files.STALE_AFTER + 0.5)
     # the rerun removes that half-committed mesh (its inode is in the commit journal)
     assert main(argv) == 0
     assert out.exists() and key.exists()
@@ -381,7 +384,7 @@ def test_stale_temporary_files_of_a_killed_run_are_removed(work, tmp_path):
                           capture_output=True, text=True).stdout.strip()
     stale = tmp_path / f".o.{dead}.abc123.tmp.obj"
     stale.write_text("half a mesh")
-    old = files.RUN_START - 60
+    old = time.time() - 60
     os.utime(stale, (old, old))
     live = tmp_path / f".o.{os.getpid()}.def456.tmp.obj"  # this process: never removed
     live.write_text("in progress")
@@ -402,7 +405,7 @@ def test_read_only_commands_create_nothing(work, capsys):
 # -- a secret seed by default --------------------------------------------------------------
 
 def test_default_embeddings_draw_a_fresh_secret_seed():
-    V, F = grid_mesh(12)
+    V, F = grid_mesh(20)
     V1, k1 = meshmark.embed(V, F)
     V2, k2 = meshmark.embed(V, F)
     assert k1.seed != k2.seed and not np.array_equal(V1, V2)
