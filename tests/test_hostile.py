@@ -109,6 +109,24 @@ def test_hostile_ply_headers_are_refused(tmp_path, capsys, name, data, words):
     assert not (tmp_path / "o.ply").exists() and not (tmp_path / "k.json").exists()
 
 
+HEAD3 = (b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+         b"property float z\nelement face 1\nproperty list uchar int vertex_indices\n"
+         b"end_header\n0 0 0\n1 0 0\n0 1 0\n")
+
+
+@pytest.mark.parametrize("name, data", [
+    ("count.off", b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n99999999999999999999 0 1 2\n"),
+    ("index.ply", HEAD3 + b"3 0 1 99999999999999999999\n"),
+    ("index.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 99999999999999999999\n"),
+    ("counts.off", b"OFF\n99999999999999999999 99999999999999999999 0\n0 0 0\n"),
+])
+def test_integers_beyond_64_bits_are_a_mesh_error(tmp_path, name, data):
+    src = tmp_path / name
+    src.write_bytes(data)
+    with pytest.raises(MeshError):
+        load_mesh(src)
+
+
 @pytest.mark.parametrize("scale", [1e200, 1e308])
 def test_coordinates_beyond_float_range_are_refused(tmp_path, capsys, scale):
     V, F = grid_mesh(8)

@@ -141,7 +141,7 @@ def to_float(tokens: list[bytes], path: Path, what: str) -> np.ndarray:
     """Parse byte tokens as float64 (correctly rounded, like Python's float())."""
     try:
         return np.array(tokens, dtype=np.bytes_).astype(np.float64)
-    except ValueError as exc:
+    except (ValueError, OverflowError) as exc:
         raise fail(path, f"{what}: {exc}") from None
 
 
@@ -150,6 +150,8 @@ def to_int(tokens: list[bytes], path: Path, what: str) -> np.ndarray:
         return np.zeros(0, dtype=np.int64)
     try:
         return np.array(tokens, dtype=np.bytes_).astype(np.int64)
+    except OverflowError:  # an index beyond int64 is out of range of any mesh
+        raise fail(path, f"{what}: an integer beyond the 64-bit range") from None
     except ValueError as exc:
         raise fail(path, f"{what}: {exc}") from None
 
