@@ -66,11 +66,16 @@ class _Progress:
 
 
 def _report_failure(op: Operator, exc: BaseException, what: str) -> set[str]:
+    """Every failure is one report line and CANCELLED (nothing was changed: the core's
+    embed use case writes all or nothing and moves the vertices last). An unexpected
+    exception is a bug: reported as an internal error, its traceback printed to the
+    console only with Blender's ``--debug``."""
     if isinstance(exc, _user_errors()):
         op.report({"ERROR"}, f"meshmark {what}: {exc}")
     else:
-        traceback.print_exc(file=sys.stderr)
-        op.report({"ERROR"}, f"meshmark {what} failed unexpectedly: {type(exc).__name__}: {exc}")
+        if bpy.app.debug:
+            traceback.print_exc(file=sys.stderr)
+        op.report({"ERROR"}, f"meshmark {what}: internal error: {type(exc).__name__}: {exc}")
     return {"CANCELLED"}
 
 

@@ -18,11 +18,12 @@ and is cleaned by the next run that checks the same target (``check_target``):
   process is gone and that are older than this run are removed;
 * a group of several files is renamed under a commit journal
   ``.<name>.meshmark-commit.json`` beside each target, listing every target and the
-  inode its new file has. Killed between two renames, it leaves the journal: the next
-  run removes exactly the files of that group that were renamed (same path, same
-  inode), so a rerun of the same command succeeds instead of failing on a half-written
-  result. The key is renamed last and removed first on rollback, so a key never
-  exists without the mesh it belongs to.
+  inode its new file has; the journals are removed when the ``with`` block ends
+  successfully (after the command's last step, e.g. registering). A run killed before
+  that leaves them: the next run that checks one of the targets removes exactly the
+  files of that group that were renamed (same path, same inode), so the rerun of the
+  same command succeeds instead of failing on a half-done result. The key is renamed
+  last and removed first, so a key never exists without the mesh it belongs to.
 """
 
 from __future__ import annotations
@@ -132,11 +133,10 @@ def clean_leftovers(path: str | os.PathLike) -> None:
         except OSError:
             return False
 
-    try:
-        if not ours(*targets[-1]):  # the last rename did not happen: undo the others
-            for t, ino in reversed(targets):
-                if ours(t, ino):
-                    t.unlink()
+    try:  # the group never completed: remove what of it was renamed, the key first
+        for t, ino in reversed(targets):
+            if ours(t, ino):
+                t.unlink()
         for t, _ in targets:
             _journal_path(t).unlink(missing_ok=True)
     except OSError:
@@ -205,6 +205,7 @@ class FileSet:
         self.protect = list(protect)
         self._pending: list[tuple[Path, Path]] = []
         self._committed: list[Path] = []
+        self._journals: list[Path] = []
         self._done = False
 
     def check(self, path: str | os.PathLike) -> Path:
@@ -240,15 +241,13 @@ class FileSet:
     def commit(self) -> list[Path]:
         """Rename every file onto its target, in the order added (the key last)."""
         try:
-            journals = self._write_journals() if len(self._pending) > 1 else []
+            self._journals = self._write_journals() if len(self._pending) > 1 else []
             for path, tmp in self._pending:
                 _commit(tmp, path, self.force)
                 self._committed.append(path)
         except OSError as exc:
             raise FileError(f"cannot write {exc.filename or 'the output'}: "
                             f"{exc.strerror or exc}") from None
-        for journal in journals:
-            journal.unlink(missing_ok=True)
         self._done = True
         return list(self._committed)
 
@@ -285,6 +284,11 @@ class FileSet:
         else:
             for _, tmp in self._pending:  # a hard-link commit already removed it
                 tmp.unlink(missing_ok=True)
+            # the group is complete only now (the last step inside the block, e.g.
+            # registering, succeeded too): until here a kill leaves the journals, and
+            # the next run removes the whole group
+            for journal in self._journals:
+                journal.unlink(missing_ok=True)
 
 
 def atomic_write(path: str | os.PathLike, data: bytes | str, *, force: bool = False) -> Path:

@@ -376,7 +376,7 @@ main(sys.argv[2:])
 """
 
 
-@pytest.mark.parametrize("renames_before_kill", [1])
+@pytest.mark.parametrize("renames_before_kill", [1, 2])
 def test_kill_9_between_the_renames_then_the_rerun_succeeds(work, tmp_path, renames_before_kill):
     from meshmark import files
 
@@ -386,9 +386,10 @@ def test_kill_9_between_the_renames_then_the_rerun_succeeds(work, tmp_path, rena
     proc = subprocess.run([sys.executable, "-c", KILL_SCRIPT, str(renames_before_kill), *argv],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == -signal.SIGKILL
-    assert out.exists() and not key.exists()  # the mesh was renamed, the key not yet
+    # killed after the mesh's rename (1), or after both but before the command ended (2)
+    assert out.exists() and key.exists() == (renames_before_kill == 2)
     time.sleep(files.STALE_AFTER + 0.5)
-    # the rerun removes that half-committed mesh (its inode is in the commit journal)
+    # the rerun removes that half-done group (its inodes are in the commit journal)
     assert main(argv) == 0
     assert out.exists() and key.exists()
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
