@@ -27,7 +27,7 @@ from meshmark.formats import LoadedMesh, load_mesh
 
 from .conftest import grid_mesh
 
-FUZZ = settings(max_examples=40, deadline=None, derandomize=True,
+FUZZ = settings(max_examples=40, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
                                        HealthCheck.too_slow])
 
@@ -167,7 +167,7 @@ ARGS = st.sampled_from([
 ])
 
 
-@settings(max_examples=30, deadline=None, derandomize=True,
+@settings(max_examples=30, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(argv=st.lists(ARGS, max_size=8))
 def test_random_argv_exits_0_1_or_2_and_never_a_traceback(tmp_path, capsys, monkeypatch, argv):
