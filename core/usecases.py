@@ -67,7 +67,8 @@ def embed_and_save(V: np.ndarray, F: np.ndarray, *, key_path: str | os.PathLike,
             the files in ``protect`` (the inputs) are never replaced.
         after: last step, given the outcome once the files exist; if it raises, the
             files are removed again and the error propagates.
-        options: the rest of :func:`meshmark.embed`'s arguments (seed, bits, message, ...).
+        options: the rest of :func:`meshmark.embed`'s arguments (seed, bits, message, ...);
+            without ``seed`` a fresh secret one is drawn and recorded in the key.
 
     Raises:
         FileError before any computation when a target cannot be written; the core's

@@ -164,9 +164,11 @@ def test_verify_exit_codes_and_json_fields(marked_cow, capsys):
     for field in ("present", "correlation", "threshold", "bits", "bit_errors",
                   "false_positive_probability", "message"):
         assert field in doc
-    code, doc = verify_json(capsys, marked_cow / "cow.obj", marked_cow / "marked.obj",
-                            marked_cow / "key.json", "--threshold", "1.01")
-    assert code == 1 and doc["threshold"] == 1.01
+    # the unmarked original reads absent; the threshold given is reported back (a
+    # threshold outside (0, 1] is refused: tests/test_hostile.py)
+    code, doc = verify_json(capsys, marked_cow / "cow.obj", marked_cow / "cow.obj",
+                            marked_cow / "key.json", "--threshold", "0.9")
+    assert code == 1 and doc["threshold"] == 0.9
 
 
 def test_message_payload_is_decoded_by_verify(tmp_path, capsys):
@@ -206,8 +208,9 @@ def test_embed_tangent_option_sets_the_keys_tangential_gain(tmp_path, capsys):
         assert code == 0 and doc["correlation"] == 1.0
     assert gains["0"] == 0.0 and gains["1.5"] > 0.0
     capsys.readouterr()
-    with pytest.raises(SystemExit) as exit_info:  # argparse's own usage error
-        main(["embed", str(src), str(tmp_path / "x.obj"), "--key", str(tmp_path / "x.json"),
-              "--tangent", "-1"])
-    assert exit_info.value.code == 2 and "--tangent" in capsys.readouterr().err
+    # argparse's own usage error: main returns 2 (one line) instead of raising SystemExit
+    code = main(["embed", str(src), str(tmp_path / "x.obj"), "--key", str(tmp_path / "x.json"),
+                 "--tangent", "-1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--tangent" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x.obj").exists()
