@@ -12,6 +12,7 @@ bad option fails before any file is read. The ranges are constants of
 from __future__ import annotations
 
 import math
+import operator
 from typing import Any
 
 from .defaults import (
@@ -78,10 +79,14 @@ def check_patch_size(patch_size: Any) -> int:
 
 
 def check_seed(seed: Any) -> int:
-    """A secret seed, an integer in [0, 2**63)."""
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < SEED_LIMIT:
+    """A secret seed, an integer (Python or numpy) in [0, 2**63); returned as int."""
+    try:
+        n = operator.index(seed) if not isinstance(seed, bool) else None
+    except TypeError:
+        n = None
+    if n is None or not 0 <= n < SEED_LIMIT:
         raise ParameterError(f"seed must be an integer in [0, 2**63), got {seed!r}")
-    return seed
+    return int(n)
 
 
 def check_strength(strength: Any) -> float:
