@@ -21,13 +21,14 @@ from .defaults import (
     DEFAULT_THRESHOLD,
 )
 from .detector import chip_statistic, decision_rule, detect, false_alarm_bound
-from .errors import KeyMismatchError, ParameterError
+from .errors import KeyMismatchError
 from .extraction import despread, sign_units, signs_are_keyed, slot_amplitudes, slot_readings
 from .key import Key
 from .mesh import (
     MeshInfo,
     validate_mesh,
 )
+from .params import check_max_false_positive, check_threshold
 from .schemes import get_scheme, slot_layout
 from .watermark import Progress, check_original, spectral_frame
 
@@ -95,18 +96,6 @@ class VerifyResult:
         }
 
 
-def check_max_false_positive(value: Any) -> float:
-    """``value`` as a float in (0, 1), else MeshmarkError with the range in the message."""
-    try:
-        p = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"max_false_positive must be a number in (0, 1), got {value!r}"
-                            ) from None
-    if not (0.0 < p < 1.0):
-        raise ParameterError(f"max_false_positive must be in (0, 1), got {value!r}")
-    return p
-
-
 def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray,
            F_suspect: np.ndarray, key: Key, *, threshold: float | None = None,
            max_false_positive: float = DEFAULT_MAX_FALSE_POSITIVE,
@@ -123,6 +112,8 @@ def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray
     vertex): the extraction reads each one more than once.
     """
     max_fp = check_max_false_positive(max_false_positive)
+    if threshold is not None:
+        threshold = check_threshold(threshold)
     V0, F0 = validate_mesh(V_original, F_original)
     Vs, Fs = validate_mesh(V_suspect, F_suspect)
     info = MeshInfo(V0, F0)  # the original's edges, normals, ... computed once
