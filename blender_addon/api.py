@@ -93,7 +93,7 @@ def _keep_original_object(obj: bpy.types.Object, scene: bpy.types.Scene) -> bpy.
     return copy
 
 
-def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int = 0,
+def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int | None = None,
                  bits: int = DEFAULTS.DEFAULT_BITS, message: str | None = None,
                  strength: float | None = None, patch_size: int = DEFAULTS.DEFAULT_PATCH_SIZE,
                  band: float = DEFAULTS.DEFAULT_BAND, scheme: str = DEFAULTS.DEFAULT_SCHEME,
@@ -110,6 +110,7 @@ def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int = 0,
     (a lost key cannot be recovered). Nothing is changed when anything fails: the core's
     embed use case writes both files all or nothing, and the vertex positions are set
     only after that.
+    ``seed`` None or 0 draws a fresh secret seed (recorded in the key; ``result.key.seed``).
     ``strength=None`` uses the core's default. ``tangential`` False keeps the meshmark
     scheme's displacement purely along the normals (``tangent=0`` in the core).
     Raises ``meshmark.errors.MeshmarkError`` (``InputError`` for an unusable object) or
@@ -146,10 +147,12 @@ def embed_object(obj: bpy.types.Object, *, key_path: str, seed: int = 0,
                    outcome.after)
 
 
-def _embed_options(seed: int, bits: int, message: str | None, patch_size: int, band: float,
-                   scheme: str, tangential: bool) -> dict[str, Any]:
+def _embed_options(seed: int | None, bits: int, message: str | None, patch_size: int,
+                   band: float, scheme: str, tangential: bool) -> dict[str, Any]:
     """The core's embed keyword arguments of the add-on's settings."""
-    kwargs: dict[str, Any] = dict(seed=int(seed), patch_size=int(patch_size),
+    # no seed (or the panel's 0, "random"): the core draws a fresh secret one and records
+    # it in the key; a fixed default would let anyone regenerate the watermark
+    kwargs: dict[str, Any] = dict(seed=int(seed) if seed else None, patch_size=int(patch_size),
                                   band=float(band), scheme=scheme)
     if message:
         kwargs["message"] = message
@@ -186,7 +189,7 @@ def _result(obj: bpy.types.Object, V: np.ndarray, F: np.ndarray, V_w: np.ndarray
     )
 
 
-def embed_objects(objects: list[bpy.types.Object], *, key_dir: str, seed: int = 0,
+def embed_objects(objects: list[bpy.types.Object], *, key_dir: str, seed: int | None = None,
                   bits: int = DEFAULTS.DEFAULT_BITS, message: str | None = None,
                   strength: float | None = None, patch_size: int = DEFAULTS.DEFAULT_PATCH_SIZE,
                   band: float = DEFAULTS.DEFAULT_BAND, scheme: str = DEFAULTS.DEFAULT_SCHEME,
@@ -198,7 +201,8 @@ def embed_objects(objects: list[bpy.types.Object], *, key_dir: str, seed: int = 
     Object ``NAME`` gets the key ``key_dir/NAME.meshmark.json`` and its original
     ``key_dir/NAME.meshmark.original.obj`` (names cleaned as ``default_key_path`` does),
     and the seed ``seed + i`` (i: its place in ``objects``), so that every object
-    carries another watermark. Every object and target is checked first; the marks are
+    carries another watermark; without a seed (None or the panel's 0) each gets a fresh
+    secret one. Every object and target is checked first; the marks are
     computed, then every file is written through one ``meshmark.files.FileSet``, and
     the objects are changed only after that: a failure anywhere leaves no file and no
     object changed. Other options as for :func:`embed_object`.
@@ -230,8 +234,8 @@ def embed_objects(objects: list[bpy.types.Object], *, key_dir: str, seed: int = 
                     f"{path} already exists: choose another key folder or enable Overwrite")
             files.check(path)
         plans.append((obj, mesh, key_file, original_file,
-                      _embed_options(seed + i, bits, message, patch_size, band, scheme,
-                                     tangential)))
+                      _embed_options(seed + i if seed else None, bits, message, patch_size,
+                                     band, scheme, tangential)))
     marks = []
     for obj, mesh, key_file, original_file, kwargs in plans:
         V, F = meshdata.mesh_to_arrays(mesh)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from .errors import ParameterError
 from .mesh import adjacency, referenced_mask
@@ -30,7 +31,8 @@ def metis_available() -> bool:
 
 
 def partition_vertices(F: np.ndarray, m: int, patch_size: int = 500, seed: int = 0,
-                       V_for_fallback: np.ndarray | None = None) -> np.ndarray:
+                       V_for_fallback: np.ndarray | None = None, *,
+                       edges: np.ndarray | None = None) -> np.ndarray:
     """Partition the vertex graph; return labels (m,) int32 in 0..P-1, -1 for unreferenced.
 
     METIS (k-way, seeded) runs on the graph of referenced vertices only, so unreferenced
@@ -38,6 +40,8 @@ def partition_vertices(F: np.ndarray, m: int, patch_size: int = 500, seed: int =
     leave a part empty on tiny or disconnected graphs. The labels go into the key, so
     extraction never re-partitions (METIS output may differ between versions).
     Without pymetis, ``V_for_fallback`` (m, 3) positions feed the geometric fallback.
+    edges: ``unique_edges(F)`` when the caller already has it (a second pass over the
+    faces costs seconds at millions of vertices).
     """
     if patch_size < 8:
         raise ParameterError(f"patch size must be at least 8 vertices, got {patch_size}")
@@ -52,7 +56,7 @@ def partition_vertices(F: np.ndarray, m: int, patch_size: int = 500, seed: int =
         import pymetis
     except ImportError:
         return _fallback_labels(labels, idx, V_for_fallback, P)
-    A = adjacency(F, m)[idx][:, idx].tocsr()
+    A = (adjacency(F, m) if edges is None else _edge_adjacency(edges, m))[idx][:, idx].tocsr()
     A.sort_indices()
     opts = pymetis.Options()
     opts.seed = int(seed) % (2**31)
@@ -62,6 +66,14 @@ def partition_vertices(F: np.ndarray, m: int, patch_size: int = 500, seed: int =
     _, compact = np.unique(parts, return_inverse=True)
     labels[idx] = compact.astype(np.int32)
     return labels
+
+
+def _edge_adjacency(E: np.ndarray, m: int) -> sp.csr_matrix:
+    """``mesh.adjacency`` from the (e, 2) unique edges: the same CSR matrix."""
+    ones = np.ones(len(E))
+    return sp.coo_matrix((np.concatenate([ones, ones]),
+                          (np.concatenate([E[:, 0], E[:, 1]]), np.concatenate([E[:, 1], E[:, 0]]))),
+                         shape=(m, m)).tocsr()
 
 
 def _fallback_labels(labels: np.ndarray, idx: np.ndarray, V: np.ndarray | None,
@@ -116,12 +128,32 @@ def local_laplacian(vertices: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """Dense combinatorial Laplacian L = D − A (n, n) of a sub-mesh (SPEC §2 step 2).
 
     ``vertices`` (n,) global indices (sorted), ``edges`` (e, 2) global indices inside it.
+    Built in place (one n×n array; entries summed over duplicate edges, like a sparse
+    assembly would): the sparse-to-dense route made three n×n arrays per sub-mesh.
     """
     n = len(vertices)
     loc = np.searchsorted(vertices, edges)
-    A = sp.coo_matrix(
-        (np.ones(2 * len(loc)), (np.concatenate([loc[:, 0], loc[:, 1]]),
-                                 np.concatenate([loc[:, 1], loc[:, 0]]))),
-        shape=(n, n),
-    ).toarray()
-    return np.diag(A.sum(axis=1)) - A
+    L = np.zeros((n, n))
+    np.subtract.at(L, (loc[:, 0], loc[:, 1]), 1.0)
+    np.subtract.at(L, (loc[:, 1], loc[:, 0]), 1.0)
+    diag = np.arange(n)
+    L[diag, diag] += (np.bincount(loc[:, 0], minlength=n)
+                      + np.bincount(loc[:, 1], minlength=n)).astype(np.float64)
+    return L
+
+
+def local_components(vertices: np.ndarray, edges: np.ndarray) -> int:
+    """Connected pieces of a sub-mesh (= zero eigenvalues of its Laplacian), from its
+    (e, 2) global edges: a sparse graph walk, not a scan of the dense L."""
+    n = len(vertices)
+    if n == 0:
+        return 0
+    loc = np.searchsorted(vertices, edges)
+    # CSR built directly (rows = first end; the walk is undirected): the COO route
+    # cost as much as the walk itself at n = 500
+    order = np.argsort(loc[:, 0], kind="stable")
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(np.bincount(loc[:, 0], minlength=n), out=indptr[1:])
+    A = sp.csr_matrix((np.ones(len(loc)), loc[order, 1].astype(np.int32), indptr),
+                      shape=(n, n))
+    return int(connected_components(A, directed=False)[0])

@@ -22,7 +22,9 @@ out-of-range indices without a word (measured on pymeshlab 2025.7); load files w
 
 from __future__ import annotations
 
+import functools
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -31,8 +33,9 @@ import pymeshlab
 
 import meshmark
 from meshmark import defaults
-from meshmark.errors import FileError, MeshError, ParameterError
+from meshmark.errors import FileError, MeshError, MeshmarkError, ParameterError
 from meshmark.files import check_target
+from meshmark.params import check_threshold
 
 __all__ = ["arrays_to_mesh", "embed_watermark", "embed_watermark_all_layers", "layer_key_name",
            "mesh_to_arrays", "verify_watermark"]
@@ -90,7 +93,30 @@ def _layer(ms: pymeshlab.MeshSet, mesh_id: int, what: str) -> pymeshlab.Mesh:
     return ms.mesh(int(mesh_id))
 
 
-def embed_watermark(ms: pymeshlab.MeshSet, *, key_path: str | os.PathLike, seed: int = 0,
+def _one_error(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """The filters' error rule: every failure is a MeshmarkError with a one-line message
+    (a file error is a FileError; anything unexpected an ``internal error``), like the
+    command line's exit 2/3."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except MeshmarkError:
+            raise
+        except OSError as exc:
+            names = " ".join(str(n) for n in (exc.filename, exc.filename2) if n is not None)
+            raise FileError(f"cannot access {names}: {exc.strerror or exc}".replace(
+                "access :", "access:")) from exc
+        except Exception as exc:  # noqa: BLE001 - the filters raise MeshmarkError only
+            raise MeshmarkError(f"internal error: {type(exc).__name__}: {exc}") from exc
+
+    return wrapper
+
+
+@_one_error
+def embed_watermark(ms: pymeshlab.MeshSet, *, key_path: str | os.PathLike,
+                    seed: int | None = None,
                     bits: int = defaults.DEFAULT_BITS, message: str | None = None,
                     strength: float | None = None, max_mrms: float | None = None,
                     patch_size: int = defaults.DEFAULT_PATCH_SIZE,
@@ -113,8 +139,10 @@ def embed_watermark(ms: pymeshlab.MeshSet, *, key_path: str | os.PathLike, seed:
     Args:
         ms: the MeshSet; its current mesh is the original.
         key_path: where the JSON key goes.
-        seed, bits, message, patch_size, band, scheme, adaptive, tangent: see
-            ``meshmark.embed``.
+        seed: the secret seed; None (the default) draws a fresh secret one, recorded in
+            the key (and returned). Give one only for reproducible tests.
+        bits, message, patch_size, band, scheme, adaptive, tangent: see
+            ``meshmark.embed`` (out-of-range values raise ParameterError naming the range).
         strength: α as a fraction of the bounding-box diagonal; None = the core default.
         max_mrms: instead of ``strength``, the strongest mark whose MRMS (% of the bbox
             diagonal) stays within this budget.
@@ -193,6 +221,7 @@ def layer_key_name(label: str, mesh_id: int) -> str:
     return f"{stem or f'layer{mesh_id}'}.key.json"
 
 
+@_one_error
 def embed_watermark_all_layers(ms: pymeshlab.MeshSet, *, key_dir: str | os.PathLike,
                                seed: int | None = None, strength: float | None = None,
                                max_mrms: float | None = None, force: bool = False,
@@ -212,7 +241,8 @@ def embed_watermark_all_layers(ms: pymeshlab.MeshSet, *, key_dir: str | os.PathL
         ms: the MeshSet; every layer is an original.
         key_dir: an existing folder for the keys.
         seed: secret seed of the first layer, the next layers get seed + 1, + 2, ...
-            (a different watermark each); None: a fresh random seed per layer.
+            (a different watermark each); None (the default): a fresh secret seed per
+            layer, recorded in its key.
         strength, max_mrms, force: as for :func:`embed_watermark`.
         options: the rest of :func:`embed_watermark`'s options (bits, message,
             patch_size, band, scheme, adaptive, tangent).
@@ -220,8 +250,6 @@ def embed_watermark_all_layers(ms: pymeshlab.MeshSet, *, key_dir: str | os.PathL
     Returns:
         one dict per layer, in layer order, with :func:`embed_watermark`'s fields.
     """
-    import secrets
-
     from meshmark.files import FileSet
     from meshmark.watermark import prepare_mark
 
@@ -252,7 +280,7 @@ def embed_watermark_all_layers(ms: pymeshlab.MeshSet, *, key_dir: str | os.PathL
     marked = []
     for n, i in enumerate(ids):
         V, F = mesh_to_arrays(ms.mesh(i))
-        layer_seed = secrets.randbelow(2**31) if seed is None else int(seed) + n
+        layer_seed = None if seed is None else int(seed) + n  # None: the core draws one
         prepared = prepare_mark(V, F, seed=layer_seed, **options)
         mrms = None
         if budget is not None:
@@ -282,6 +310,7 @@ def embed_watermark_all_layers(ms: pymeshlab.MeshSet, *, key_dir: str | os.PathL
             for (i, _, _, key, mrms), layer in zip(marked, added, strict=True)]
 
 
+@_one_error
 def verify_watermark(ms: pymeshlab.MeshSet, *, original_id: int, suspect_id: int,
                      key_path: str | os.PathLike, threshold: float | None = None,
                      max_false_positive: float = defaults.DEFAULT_MAX_FALSE_POSITIVE
@@ -304,6 +333,7 @@ def verify_watermark(ms: pymeshlab.MeshSet, *, original_id: int, suspect_id: int
         MeshError: no such layer; KeyFormatError: missing or corrupt key;
         KeyMismatchError: the key belongs to another original.
     """
+    threshold = check_threshold(threshold)  # before any work
     key = meshmark.Key.load(Path(key_path))  # KeyFormatError if missing or corrupt
     V0, F0 = mesh_to_arrays(_layer(ms, original_id, "original_id"))
     Vs, Fs = mesh_to_arrays(_layer(ms, suspect_id, "suspect_id"))

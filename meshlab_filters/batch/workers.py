@@ -28,6 +28,12 @@ VERDICT_FIELDS = ("present", "correlation", "statistic", "false_alarm_probabilit
                   "threshold", "max_false_positive", "message", "bits", "bit_errors")
 """The fields of ``meshmark.VerifyResult.to_dict()`` a scan/verify row carries."""
 
+WORKER_JOBS = 1
+"""Threads of the core's eigen-solves inside a worker function. The core's default is
+every core of the machine; a batch already runs one task per core (one single-threaded
+worker process each, or ``--nthreads 1`` on a cluster), so more threads per task only
+oversubscribe the machine."""
+
 
 @contextmanager
 def _worker_env() -> Iterator[None]:
@@ -105,7 +111,7 @@ def _verify_with(rule: Mapping[str, Any]) -> Any:
     def verify(V_o: np.ndarray, F_o: np.ndarray, V_s: np.ndarray, F_s: np.ndarray,
                key: Any) -> Any:
         return meshmark.verify(V_o, F_o, V_s, F_s, key, threshold=rule["threshold"],
-                               max_false_positive=rule["max_false_positive"])
+                               max_false_positive=rule["max_false_positive"], jobs=WORKER_JOBS)
 
     return verify
 
@@ -136,7 +142,7 @@ def embed_item(work: dict[str, Any]) -> dict[str, Any]:
             mesh = _parse(Path(tmp) / "in", name, work["data"])
             timings["parse_s"] = time.perf_counter() - t0
             t1, c1 = time.perf_counter(), time.process_time()
-            V_w, key = meshmark.embed(mesh.V, mesh.F, seed=int(work["seed"]),
+            V_w, key = meshmark.embed(mesh.V, mesh.F, seed=int(work["seed"]), jobs=WORKER_JOBS,
                                       **work["options"])
             timings["embed_s"] = time.perf_counter() - t1
             timings["embed_cpu_s"] = time.process_time() - c1

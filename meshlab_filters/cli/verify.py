@@ -7,8 +7,8 @@ import json
 from typing import Any
 
 import meshmark
-from meshlab_filters.cli.options import Progress
-from meshmark import defaults
+from meshlab_filters.cli.options import Progress, checked, positive
+from meshmark import defaults, params
 from meshmark.errors import MeshmarkError
 
 
@@ -18,14 +18,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("meshes", nargs="+", metavar="MESH",
                    help="ORIGINAL SUSPECT (or only SUSPECT with --registry)")
     p.add_argument("--key", help="secret key file (JSON) of ORIGINAL")
-    p.add_argument("--max-false-positive", type=float, metavar="P",
-                   default=defaults.DEFAULT_MAX_FALSE_POSITIVE,
+    p.add_argument("--max-false-positive", type=checked(params.check_max_false_positive),
+                   metavar="P", default=defaults.DEFAULT_MAX_FALSE_POSITIVE,
                    help="present when the probability that a mesh not carrying this key's "
                         "mark scores as high is at most P (default "
                         f"{defaults.DEFAULT_MAX_FALSE_POSITIVE:g}; in (0, 1))")
-    p.add_argument("--threshold", type=float, default=None,
+    p.add_argument("--threshold", type=checked(params.check_threshold), default=None,
                    help="the paper's protocol instead: present when the bit correlation is "
-                        f"at least this (the paper uses {defaults.DEFAULT_THRESHOLD})")
+                        f"at least this, in (0, 1] (the paper uses {defaults.DEFAULT_THRESHOLD})")
+    p.add_argument("--jobs", type=positive(int), default=None,
+                   help="threads for the original's eigen-solves (default: all cores)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--registry", default=None,
                    help="identify the original in this registry (no ORIGINAL/--key needed)")
@@ -54,7 +56,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     suspect = load_mesh(args.meshes[1])
     result = meshmark.verify(original.V, original.F, suspect.V, suspect.F, key,
                              threshold=args.threshold,
-                             max_false_positive=args.max_false_positive,
+                             max_false_positive=args.max_false_positive, jobs=args.jobs,
                              progress=Progress("verifying", enabled=None if not args.json
                                                else False))
     return report_verify(args, result)
@@ -93,7 +95,7 @@ def report_verify(args: argparse.Namespace, result: Any, extra: dict | None = No
     if extra:
         doc.update(extra)
     if args.json:
-        print(json.dumps(doc))
+        print(json.dumps(doc, allow_nan=False))
     else:
         verdict = "PRESENT" if doc["present"] else "absent"
         line = f"watermark {verdict}: "
