@@ -423,3 +423,50 @@ def test_glb_suspect_made_from_a_marked_obj_verifies(tmp_path, cow):
 def test_split_cow_helper_matches(cow):
     Vs, Fs = split_cow(cow)
     assert len(weld(Vs, Fs)[0]) == len(cow[0])
+
+
+def obj_with_uv_seams(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A textured OBJ as a glTF exporter sees it: one vertex per (position, UV) pair."""
+    v, vt, corners = [], [], []
+    for line in path.read_text().splitlines():
+        t = line.split()
+        if t and t[0] == "v":
+            v.append([float(x) for x in t[1:4]])
+        elif t and t[0] == "vt":
+            vt.append([float(x) for x in t[1:3]])
+        elif t and t[0] == "f":
+            corners.append([[int(y) - 1 for y in c.split("/")[:2]] for c in t[1:4]])
+    c = np.array(corners).reshape(-1, 2)
+    pairs, inv = np.unique(c, axis=0, return_inverse=True)
+    return (np.array(v)[pairs[:, 0]], inv.reshape(-1, 3).astype(np.int64),
+            np.array(vt, np.float32)[pairs[:, 1]])
+
+
+def test_real_textured_model_is_marked_without_cracks(tmp_path):
+    from .conftest import shared_mesh
+
+    V, F, uv = obj_with_uv_seams(shared_mesh("spot.obj"))
+    assert len(V) == 3225                       # 2,930 positions split at the UV seams
+    src = make_gltf(tmp_path / "spot.glb", [{"V": V, "F": F, "uv": uv, "name": "spot"}])
+    info = embed_gltf(src, tmp_path / "marked.glb", tmp_path / "key.json", seed=9)
+    assert info["meshes"][0]["welded_vertices"] == 2930
+    V0 = read_gltf(src).primitives[0].V
+    V1 = read_gltf(tmp_path / "marked.glb").primitives[0].V
+    _, _, rep = weld(V0, F)
+    first = np.unique(rep, return_index=True)[1]
+    assert np.array_equal(V1, V1[first][rep])   # seam copies still coincide exactly
+    # marking the split mesh directly would have opened the seams
+    V_naive, _ = meshmark.embed(V0, F, seed=9)
+    assert np.abs(V_naive - V_naive[first][rep]).max() > 1e-4 * np.ptp(V0, axis=0).max()
+    res = verify_gltf(src, tmp_path / "marked.glb", tmp_path / "key.json")
+    assert res["spot"].present and res["spot"].bit_errors == 0
+    # the suspect as another tool re-exported it: different structure, own transform
+    # (mesh 0 is now another mesh, so the whole scene is registered onto the original)
+    moved = make_gltf(tmp_path / "moved.glb", [{"V": V1[:3], "F": [[0, 1, 2]], "name": "tiny"},
+                                               {"V": V1, "F": F, "uv": uv, "name": "x"}],
+                      translation=(0, 3, 0), rotation=(0.3826834, 0, 0, 0.9238795))
+    res2 = verify_gltf(src, moved, tmp_path / "key.json")
+    assert res2["spot"].present
+    # a suspect given as arrays (another format, loaded by the caller)
+    Vw, Fw = load_gltf_mesh(tmp_path / "marked.glb", weld=True)
+    assert verify_gltf(src, (Vw, Fw), tmp_path / "key.json")["spot"].present
