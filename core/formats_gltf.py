@@ -372,7 +372,11 @@ def _instances(doc: dict[str, Any], path: Path) -> list[tuple[int, int, np.ndarr
         seen.add(n)
         M = parent @ _node_matrix(nodes[n], path, n)
         if "mesh" in nodes[n]:
-            out.append((n, int(nodes[n]["mesh"]), M))
+            mi = nodes[n]["mesh"]
+            if isinstance(mi, bool) or not isinstance(mi, int) or not 0 <= mi < len(
+                    doc.get("meshes") or []):
+                raise _fail(path, f"node {n} refers to mesh {mi!r}, which does not exist")
+            out.append((n, mi, M))
         stack.extend((c, M, depth + 1) for c in reversed(nodes[n].get("children") or []))
     return out
 
@@ -416,7 +420,8 @@ def _read_accessor(scene: GltfScene, index: int) -> np.ndarray:
     sparse = a.get("sparse")
     if sparse:
         raw = _apply_sparse(scene, index, sparse, raw, dt, nc, count)
-    values = raw.astype(np.float64)
+    with np.errstate(invalid="ignore"):  # signalling-NaN bytes; positions are checked later
+        values = raw.astype(np.float64)
     if a.get("normalized") and ctype in _NORM_SCALE:
         values = np.maximum(values / _NORM_SCALE[ctype], -1.0)
     return values
@@ -476,9 +481,22 @@ def read_gltf(path: str | os.PathLike) -> GltfScene:
     local frame and F (t, 3) int64, one per (mesh, primitive) with a triangle mode.
     Raises ``MeshError`` (one line) for anything malformed, hostile or unsupported.
     """
+    p = Path(path)
+    try:
+        return _read_gltf(p)
+    except MeshError:
+        raise
+    except (KeyError, TypeError, AttributeError, IndexError, ValueError, OverflowError,
+            RecursionError) as exc:
+        # a field of the wrong type or shape somewhere in a hostile document: one line,
+        # never a traceback (the checks above name the common cases precisely)
+        raise _fail(p, f"malformed glTF document ({type(exc).__name__}: "
+                       f"{str(exc)[:80]})") from None
+
+
+def _read_gltf(p: Path) -> GltfScene:
     import pygltflib
 
-    p = Path(path)
     _check_file(p)
     ext = p.suffix.lower()
     if ext not in (".gltf", ".glb"):

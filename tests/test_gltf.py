@@ -470,3 +470,48 @@ def test_real_textured_model_is_marked_without_cracks(tmp_path):
     # a suspect given as arrays (another format, loaded by the caller)
     Vw, Fw = load_gltf_mesh(tmp_path / "marked.glb", weld=True)
     assert verify_gltf(src, (Vw, Fw), tmp_path / "key.json")["spot"].present
+
+
+def test_randomly_corrupted_documents_fail_with_mesh_error_only(tmp_path):
+    """Structured fuzzing: any field replaced by junk gives MeshError or a valid read."""
+    V, F = grid_mesh(4)
+    src = make_gltf(tmp_path / "f.glb", [{"V": V, "F": F}])
+    doc0, blob = _glb_chunks(src.read_bytes())
+    junk = [None, -1, 0, 2 ** 40, 1.5, "x", "../../etc/passwd", [], {}, [1, 2], True]
+    rng = np.random.default_rng(0)
+
+    def slots(obj, out, where=()):
+        if isinstance(obj, dict):
+            for k, v in obj.items():
+                out.append(where + (k,))
+                slots(v, out, where + (k,))
+        elif isinstance(obj, list):
+            for i, v in enumerate(obj):
+                out.append(where + (i,))
+                slots(v, out, where + (i,))
+        return out
+
+    places = slots(doc0, [])
+    for trial in range(150):
+        doc = json.loads(json.dumps(doc0))
+        for _ in range(1 + trial % 3):
+            where = places[rng.integers(len(places))]
+            obj = doc
+            try:
+                for k in where[:-1]:
+                    obj = obj[k]
+                obj[where[-1]] = junk[rng.integers(len(junk))]
+            except (KeyError, IndexError, TypeError):
+                pass
+        js = json.dumps(doc).encode()
+        js += b" " * (-len(js) % 4)
+        body = (struct.pack("<II", len(js), 0x4E4F534A) + js
+                + struct.pack("<II", len(blob), 0x004E4942) + blob)
+        bad = tmp_path / "bad.glb"
+        bad.write_bytes(b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body)
+        try:
+            scene = read_gltf(bad)
+            for p in scene.primitives:
+                assert p.V.shape[1] == 3 and p.F.shape[1] == 3
+        except MeshError as exc:
+            assert "\n" not in str(exc)
