@@ -22,6 +22,9 @@ chain of points each within tol of the next merges into one vertex), and it merg
 vertices that are meant to be distinct (touching parts, zipped clothing, the two rims
 of a deliberate crack), which changes the surface's topology.
 
+Only referenced vertices are welded; an unreferenced vertex keeps its own index and
+position even when it shares a position with a used one.
+
 Welded faces
 ------------
 ``F_welded = rep[F]``, with two kinds of faces removed because they would corrupt the
@@ -42,7 +45,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .errors import MeshError
-from .mesh import bbox_diagonal, validate_mesh
+from .mesh import bbox_diagonal, referenced_mask, validate_mesh
 
 __all__ = ["WeldInfo", "embed_welded", "scatter", "verify_welded", "weld", "weld_info",
            "welded_suspect"]
@@ -103,12 +106,19 @@ def weld(V: np.ndarray, F: np.ndarray, *, tol: float = 0.0
     V, F = validate_mesh(V, F)
     if not (np.isfinite(tol) and tol >= 0.0):
         raise MeshError(f"weld tolerance must be a number >= 0, got {tol}")
+    used = referenced_mask(F, len(V))
+    groups = np.arange(len(V))
     if tol == 0.0:
-        groups = _groups_exact(V)
+        g = _groups_exact(V[used])
     else:
-        groups = _groups_tolerance(V, tol * bbox_diagonal(V))
+        g = _groups_tolerance(V[used], tol * bbox_diagonal(V, used))
+    # only referenced vertices are welded: an unreferenced vertex stays where it is and
+    # is never moved by a twin that happens to share its position (SPEC §5)
+    groups[used] = len(V) + g
     # renumber the groups in the order of their first member (deterministic, and keeps
     # the welded mesh's vertex order close to the file's)
+    _, groups = np.unique(groups, return_inverse=True)
+    groups = groups.ravel()
     n_groups = int(groups.max()) + 1
     first = np.full(n_groups, len(V), dtype=np.int64)
     np.minimum.at(first, groups, np.arange(len(V)))

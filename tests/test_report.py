@@ -161,3 +161,12 @@ def test_import_meshmark_needs_no_report_or_gltf_libraries():
             "bad = [m for m in ('jinja2', 'matplotlib', 'pygltflib') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_large_meshes_are_drawn_as_points(monkeypatch, tmp_path):
+    from meshmark import report
+
+    monkeypatch.setattr(report, "MAX_DRAWN_FACES", 10)
+    V, F = grid_mesh(12)
+    out = render_preview(tmp_path / "p.png", V, F, np.linalg.norm(V, axis=1))
+    assert np.asarray(PIL.open(out).convert("L")).std() > 10

@@ -111,3 +111,12 @@ def test_embed_welded_opens_no_crack_and_verifies_like_the_welded_mesh(cow):
     V2, F2 = grid_mesh(30)
     with pytest.raises(KeyMismatchError):
         verify_welded(V2, F2, V2, F2, key)
+
+
+def test_unreferenced_twins_are_not_welded_and_stay_put():
+    V, F = grid_mesh(12)
+    Vs = np.vstack([V, V[:5]])                   # 5 unreferenced copies of used vertices
+    Vw, Fw, rep = weld(Vs, F)
+    assert len(Vw) == len(Vs)
+    V_marked, _ = embed_welded(Vs, F, seed=1, bits=8)
+    assert np.array_equal(V_marked[len(V):], Vs[len(V):])
