@@ -928,9 +928,19 @@ def embed_gltf(path_in: str | os.PathLike, path_out: str | os.PathLike,
         raise PayloadError(f"{scene.path}: no mesh could be marked ("
                            + "; ".join(f"mesh {s['mesh']}: {s['reason']}" for s in skipped)
                            + ")")
-    write_gltf_like(scene, new_positions, out, force=force)
-    for path, key in staged_keys:
-        key.save(path, force=force)
+    # all or nothing: a failure after the first file removes what this call created
+    created: list[Path] = []
+    try:
+        for target in [out, *(p for p, _ in staged_keys)]:
+            if not target.exists():
+                created.append(target)
+        write_gltf_like(scene, new_positions, out, force=force)
+        for path, key in staged_keys:
+            key.save(path, force=force)
+    except BaseException:
+        for target in created:
+            target.unlink(missing_ok=True)
+        raise
     return {"output": str(out), "meshes": marked, "skipped": skipped}
 
 
