@@ -70,8 +70,10 @@ def soft_readings(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.
     """What verify saw, for the report.
 
     Returns {"soft": (k,) soft bit readings (units of α; sign = the hard bit),
-    "V_registered": (m, 3) the suspect brought onto the original's vertices (pair it with
-    F_original), "missing": (m,) bool, "registration": {method, scale, rotation_deg,
+    "V_registered": (n, 3) the suspect's vertices in the original's frame, "F_registered":
+    (u, 3) its faces (the pair to picture), "V_aligned": (m, 3) the suspect resampled on
+    the original's vertices (what was read), "missing": (m,) bool vertices of the
+    original not found in the suspect, "registration": {method, scale, rotation_deg,
     rotation (3×3 list), translation, rms, rms_percent}}.
     """
     from .mesh import validate_mesh as _vm
@@ -89,11 +91,15 @@ def soft_readings(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.
     used = referenced_mask(F0, len(V0))
     if info.get("method") == "correspondence":
         s, R, t = umeyama(V0[used], Vs[used])   # suspect ≈ s R x + t
+        V_reg = V_hat                           # same connectivity: the suspect itself
     else:
         from .registration import register_to
 
         reg = register_to(Vs, Fs, V0, F0)        # deterministic: the one verify ran
         s, R, t = reg.scale, reg.rotation, reg.translation
+        # the suspect's own vertices and faces in the original's frame: V_hat fills the
+        # missing (cropped) vertices with placeholders and would picture what is not there
+        V_reg = reg.V
     diag = bbox_diagonal(V0, used)
     rms = float(info.get("rms", np.sqrt(((V_hat[used & ~missing] - V0[used & ~missing]) ** 2)
                                         .sum(axis=1).mean())))
@@ -102,8 +108,9 @@ def soft_readings(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.
                 "rotation": np.asarray(R).round(6).tolist(),
                 "translation": np.asarray(t, dtype=float).round(9).tolist(),
                 "rms": rms, "rms_percent": 100.0 * rms / diag if diag > 0 else 0.0}
-    return {"soft": np.asarray(soft, dtype=np.float64), "V_registered": V_hat,
-            "missing": missing, "registration": reg_info}
+    return {"soft": np.asarray(soft, dtype=np.float64), "V_registered": V_reg,
+            "F_registered": Fs, "V_aligned": V_hat, "missing": missing,
+            "registration": reg_info}
 
 
 # --------------------------------------------------------------------------- distortion
@@ -338,11 +345,13 @@ def _views_figure(V0, F0, Vs, Fs):
     return fig
 
 
-def _null_figure(responses: np.ndarray, observed: float, threshold: float | None):
+def _null_figure(responses: np.ndarray, observed: float, threshold: float | None, k: int):
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 3.4))
     r = np.asarray(responses, dtype=np.float64)
-    ax.hist(r, bins=np.linspace(-1, 1, 81), color="#8a9bb0",
+    # k ±1 bits give correlations on a grid of step ≈ 2/k: one bin per grid value
+    bins = np.arange(-1 - 1 / k, 1 + 1.5 / k, 2 / k) if 0 < k <= 80 else np.linspace(-1, 1, 81)
+    ax.hist(r, bins=bins, color="#8a9bb0",
             label=f"{len(r)} random keys (no watermark)")
     ax.axvline(observed, color="#c0392b", lw=2.5, label=f"this key: {observed:.3f}")
     if threshold is not None:
@@ -499,7 +508,7 @@ def write_report(path: str | os.PathLike, *, result: dict[str, Any],
     hard = np.array([1 if c == "1" else -1 for c in str(result.get("extracted", ""))])
     if responses is not None and len(responses):
         add(_null_figure(np.asarray(responses), float(result.get("correlation", 0.0)),
-                         result.get("threshold")),
+                         result.get("threshold"), int(result.get("bits", len(hard)))),
             "The reading against chance",
             "Grey: how well the bits read from the suspect match the watermarks of "
             f"{len(responses)} random keys that were never used — what chance gives. Red: "

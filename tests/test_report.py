@@ -49,7 +49,7 @@ def report_case(tmp_path_factory):
     (folder / "suspect.bin").write_bytes(suspect.tobytes())
     info = write_report(
         folder / "report.html", result=res.to_dict(), V_original=V, F_original=F,
-        V_suspect_registered=sr["V_registered"], F_suspect=F,
+        V_suspect_registered=sr["V_registered"], F_suspect=sr["F_registered"],
         displacement=np.linalg.norm(V_w - V, axis=1), responses=res.responses,
         soft_bits=sr["soft"], watermark=key.watermark,
         hashes={"original": file_sha256(folder / "original.bin"),
