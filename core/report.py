@@ -37,8 +37,8 @@ from .atomic import atomic_write
 from .errors import MeshmarkError
 from .mesh import bbox_diagonal, face_normals, referenced_mask, validate_mesh
 
-__all__ = ["embed_distortion", "file_sha256", "render_preview", "soft_readings",
-           "write_report"]
+__all__ = ["embed_distortion", "file_sha256", "key_parameters", "render_preview",
+           "report_from_verify", "soft_readings", "write_report"]
 
 #: Beyond this many triangles the figures draw vertices as points (drawing polygons one
 #: by one in matplotlib costs ~10 µs each).
@@ -554,3 +554,52 @@ def write_report(path: str | os.PathLike, *, result: dict[str, Any],
     out = atomic_write(path, html, force=force)
     return {"path": str(out), "bytes": len(html.encode("utf-8")), "images": len(figures),
             "seconds": time.perf_counter() - t0}
+
+
+def key_parameters(key: Any) -> dict[str, Any]:
+    """The key's public parameters for the record (never the seed or the labels)."""
+    params: dict[str, Any] = {"scheme": key.scheme, "bits": key.bits,
+                              "strength (fraction of the diagonal)": key.strength,
+                              "alpha (mesh units)": key.alpha, "patch size": key.patch_size,
+                              "band": key.band, "sub-meshes": key.n_patches,
+                              "tangent gain": key.tangent,
+                              "adaptive strength": key.adaptive is not None,
+                              "message payload": key.message is not None,
+                              "key created": key.created, "key software": key.software}
+    if isinstance(key.extra.get("welded"), dict):
+        w = key.extra["welded"]
+        params["welded"] = f"{w.get('vertices')} → {w.get('welded_vertices')} vertices"
+    return params
+
+
+def report_from_verify(path: str | os.PathLike, *, V_original: np.ndarray,
+                       F_original: np.ndarray, V_suspect: np.ndarray, F_suspect: np.ndarray,
+                       key: Any, result: Any, V_marked: np.ndarray | None = None,
+                       files: dict[str, str | os.PathLike] | None = None,
+                       force: bool = False) -> dict[str, Any]:
+    """The whole report in one call, for the front ends (CLI ``verify --report``, the
+    pymeshlab filter, Blender's *Save Report*).
+
+    V_original/F_original, V_suspect/F_suspect: the arrays that were verified (the
+    suspect as loaded, before registration). key: the ``Key``; result: the
+    ``VerifyResult`` of ``meshmark.verify`` on exactly these arrays. V_marked: (m, 3)
+    the marked original, if at hand (heat map). files: {"original", "suspect", "key":
+    path} — hashed (SHA-256) and named in the record; missing entries are left out.
+    """
+    sr = soft_readings(V_original, F_original, V_suspect, F_suspect, key)
+    hashes, names = {}, {}
+    for what, p in (files or {}).items():
+        if p is not None and Path(p).is_file():
+            hashes[what] = file_sha256(p)
+            names[what] = Path(p).name
+    disp = None
+    if V_marked is not None:
+        disp = np.linalg.norm(np.asarray(V_marked, dtype=np.float64)
+                              - np.asarray(V_original, dtype=np.float64), axis=1)
+    return write_report(
+        path, result=result.to_dict(), V_original=V_original, F_original=F_original,
+        V_suspect_registered=sr["V_registered"], F_suspect=sr["F_registered"],
+        displacement=disp, responses=result.responses, soft_bits=sr["soft"],
+        watermark=key.watermark, hashes=hashes, key_digest=key.to_dict()["digest"],
+        parameters=key_parameters(key), registration=sr["registration"], files=names,
+        force=force)

@@ -170,3 +170,21 @@ def test_large_meshes_are_drawn_as_points(monkeypatch, tmp_path):
     V, F = grid_mesh(12)
     out = render_preview(tmp_path / "p.png", V, F, np.linalg.norm(V, axis=1))
     assert np.asarray(PIL.open(out).convert("L")).std() > 10
+
+
+def test_report_from_verify_hashes_files_and_shows_key_parameters(tmp_path):
+    from meshmark.report import report_from_verify
+
+    V, F = grid_mesh(30)
+    V_w, key = meshmark.embed(V, F, seed=123456789012, bits=16, band=0.3)
+    key_path = key.save(tmp_path / "k.json")
+    (tmp_path / "o.bin").write_bytes(V.tobytes())
+    res = meshmark.verify(V, F, V_w, F, key)
+    info = report_from_verify(tmp_path / "r.html", V_original=V, F_original=F,
+                              V_suspect=V_w, F_suspect=F, key=key, result=res, V_marked=V_w,
+                              files={"original": tmp_path / "o.bin", "key": key_path,
+                                     "suspect": tmp_path / "absent.bin"})
+    html = (tmp_path / "r.html").read_text()
+    assert info["images"] == 4 and "IS present" in html
+    assert file_sha256(key_path) in html and file_sha256(tmp_path / "o.bin") in html
+    assert "patch size" in html and "123456789012" not in html
