@@ -168,8 +168,9 @@ def relativize_core_source(text: str, depth: int, filename: str = "<core>") -> s
 
 
 #: Sub-packages of the core that the extension leaves out: the evaluation suite and the
-#: owner registry are not part of the watermark library (the add-on never calls them).
-LEFT_OUT = ("evaluation", "registry")
+#: owner registry are not part of the watermark library (the add-on never calls them);
+#: the report needs jinja2 and matplotlib, which Blender's Python does not have.
+LEFT_OUT = ("evaluation", "registry", "report")
 
 
 def copy_core(dest: Path) -> int:

@@ -116,6 +116,7 @@ class FileSet:
         self.protect = list(protect)
         self._pending: list[tuple[Path, Path]] = []
         self._committed: list[Path] = []
+        self._folders: list[Path] = []  # created by add(make_folders=True), outermost first
         self._done = False
 
     def check(self, path: str | os.PathLike) -> Path:
@@ -125,7 +126,16 @@ class FileSet:
             raise FileError(f"{p} is given twice as an output")
         return p
 
-    def add(self, path: str | os.PathLike, writer: Writer) -> Path:
+    def add(self, path: str | os.PathLike, writer: Writer, *,
+            make_folders: bool = False) -> Path:
+        """Check ``path``, run ``writer`` on a temporary name beside it; return ``path``.
+
+        make_folders: create the missing folders of ``path`` first (a side file copied
+        with its relative path, e.g. ``textures/wood.png``); they belong to this set and
+        are removed again, when left empty, if it is not committed.
+        """
+        if make_folders:
+            self._make_folders(Path(path).parent)
         p = self.check(path)
         tmp = _temp_path(p)
         self._pending.append((p, tmp))
@@ -133,9 +143,22 @@ class FileSet:
         _fsync(tmp)
         return p
 
-    def add_bytes(self, path: str | os.PathLike, data: bytes | str) -> Path:
+    def add_bytes(self, path: str | os.PathLike, data: bytes | str, *,
+                  make_folders: bool = False) -> Path:
         payload = data.encode("utf-8") if isinstance(data, str) else bytes(data)
-        return self.add(path, lambda tmp: tmp.write_bytes(payload))
+        return self.add(path, lambda tmp: tmp.write_bytes(payload), make_folders=make_folders)
+
+    def _make_folders(self, folder: Path) -> None:
+        missing = []
+        while str(folder) and not folder.exists():
+            missing.append(folder)
+            folder = folder.parent
+        for f in reversed(missing):
+            try:
+                f.mkdir()
+            except OSError as exc:
+                raise FileError(f"cannot create folder {f}: {exc.strerror or exc}") from None
+            self._folders.append(f)
 
     def commit(self) -> list[Path]:
         for path, tmp in self._pending:
@@ -151,6 +174,12 @@ class FileSet:
             if path in self._committed:
                 path.unlink(missing_ok=True)
         self._committed.clear()
+        for folder in reversed(self._folders):  # innermost first; only if left empty
+            try:
+                folder.rmdir()
+            except OSError:
+                pass
+        self._folders.clear()
 
     def __enter__(self) -> FileSet:
         return self

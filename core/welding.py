@@ -48,7 +48,7 @@ from .errors import MeshError
 from .mesh import bbox_diagonal, referenced_mask, validate_mesh
 
 __all__ = ["WeldInfo", "embed_welded", "scatter", "verify_welded", "weld", "weld_info",
-           "welded_suspect"]
+           "welded_pair", "welded_suspect"]
 
 #: Name of the key's ``extra`` entry that records how the original was welded.
 KEY_EXTRA = "welded"
@@ -219,16 +219,17 @@ def _welded_faces(F: np.ndarray, rep: np.ndarray) -> np.ndarray:
     return Fw[proper & unique_face]
 
 
-def verify_welded(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray,
-                  F_suspect: np.ndarray, key: Any, **verify_kwargs: Any):
-    """``meshmark.verify`` of a key made by ``embed_welded``.
+def welded_pair(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray,
+                F_suspect: np.ndarray, key: Any
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The welded original and suspect a key made by ``embed_welded`` is verified on.
 
     The original is welded exactly as at embedding (same tolerance, from the key; the
-    weld is deterministic) and checked against the key's record; the suspect is welded
-    with ``welded_suspect``. Returns the ``VerifyResult`` of the welded meshes.
+    weld is deterministic) and checked against the key's record (``KeyMismatchError``);
+    the suspect is welded with ``welded_suspect``. Returns ``(V0 (n, 3), F0 (u, 3),
+    Vs (p, 3), Fs (q, 3))`` — what ``meshmark.verify`` and the report are given.
     """
     from .errors import KeyMismatchError
-    from .watermark import verify
 
     rec = (key.extra or {}).get(KEY_EXTRA)
     tol = float(rec.get("tolerance", 0.0)) if isinstance(rec, dict) else 0.0
@@ -243,4 +244,16 @@ def verify_welded(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.
         )
     Vs, Fs = validate_mesh(V_suspect, F_suspect)
     Vs_w, Fs_w = welded_suspect(Vs, Fs, F0, rep, len(Vw), tol)
-    return verify(Vw, Fw, Vs_w, Fs_w, key, **verify_kwargs)
+    return Vw, Fw, Vs_w, Fs_w
+
+
+def verify_welded(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray,
+                  F_suspect: np.ndarray, key: Any, **verify_kwargs: Any):
+    """``meshmark.verify`` of a key made by ``embed_welded``, on ``welded_pair``'s meshes.
+
+    Returns the ``VerifyResult`` of the welded meshes.
+    """
+    from .watermark import verify
+
+    return verify(*welded_pair(V_original, F_original, V_suspect, F_suspect, key), key,
+                  **verify_kwargs)

@@ -1,4 +1,5 @@
-"""meshmark.formats_gltf: glTF/GLB read, write-like (positions only), embed/verify per mesh."""
+"""glTF/GLB: read (meshmark.formats.gltf), write-like, positions only (gltf_write),
+embed/verify per mesh (meshmark.usecases_gltf)."""
 
 from __future__ import annotations
 
@@ -13,16 +14,11 @@ import pygltflib
 import pytest
 
 import meshmark
-from meshmark import formats_gltf as fg
-from meshmark.errors import MeshError
-from meshmark.formats_gltf import (
-    embed_gltf,
-    gltf_key_paths,
-    load_gltf_mesh,
-    read_gltf,
-    verify_gltf,
-    write_gltf_like,
-)
+from meshmark.errors import FileError, MeshError
+from meshmark.formats import gltf_container
+from meshmark.formats.gltf import load_gltf_mesh, read_gltf
+from meshmark.formats.gltf_write import write_gltf_like
+from meshmark.usecases_gltf import embed_gltf, gltf_key_paths, verify_gltf
 from meshmark.welding import weld
 
 from .conftest import grid_mesh
@@ -204,7 +200,7 @@ def test_glb_round_trip_changes_only_positions(tmp_path, seam_grid):
     assert g.materials[0].pbrMetallicRoughness.metallicFactor == 0.25
     assert g.nodes[0].translation == [1, 2, 3] and g.extras == {"note": "kept"}
     # no overwrite without force; with force it works
-    with pytest.raises(MeshError, match="exists"):
+    with pytest.raises(FileError, match="exists"):  # the one writer's check
         write_gltf_like(scene, {prim.id: V_new}, out)
     write_gltf_like(scene, {prim.id: V_new}, out, force=True)
     with pytest.raises(MeshError, match="glb"):
@@ -312,7 +308,7 @@ def test_truncated_glb_oversized_file_and_fifo_are_refused(tmp_path, monkeypatch
     cut.write_bytes(src.read_bytes()[:-40])
     with pytest.raises(MeshError, match="truncated|header says"):
         read_gltf(cut)
-    monkeypatch.setattr(fg, "MAX_FILE_BYTES", 100)
+    monkeypatch.setattr(gltf_container, "MAX_FILE_BYTES", 100)
     with pytest.raises(MeshError, match="limit"):
         read_gltf(src)
     monkeypatch.undo()

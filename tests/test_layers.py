@@ -20,7 +20,7 @@ PACKAGES = {"meshmark": ROOT / "core", "meshlab_filters": ROOT / "meshlab_filter
 
 #: Layer of a module, from its dotted name (first match wins).
 LAYERS = (("meshmark.evaluation", "evaluation"), ("meshmark.registry", "registry"),
-          ("meshmark", "library"), ("meshlab_filters", "meshlab"),
+          ("meshmark.report", "report"), ("meshmark", "library"), ("meshlab_filters", "meshlab"),
           ("blender_addon", "blender"))
 
 #: Which of our layers each layer may import.
@@ -28,15 +28,17 @@ MAY_IMPORT = {
     "library": {"library"},
     "evaluation": {"library", "evaluation"},
     "registry": {"library", "registry"},
-    "meshlab": {"library", "evaluation", "registry", "meshlab"},
+    "report": {"library", "evaluation", "report"},
+    "meshlab": {"library", "evaluation", "registry", "report", "meshlab"},
     "blender": {"blender"},  # the core comes in through core_loader, never by name
 }
 
 #: Third-party packages each layer may import (the standard library is always allowed).
 THIRD_PARTY = {
-    "library": {"numpy", "scipy", "pymetis", "threadpoolctl"},
+    "library": {"numpy", "scipy", "pymetis", "threadpoolctl", "pygltflib"},
     "evaluation": {"numpy", "scipy"},
     "registry": {"numpy", "scipy"},
+    "report": {"numpy", "matplotlib", "jinja2"},
     "meshlab": {"numpy", "scipy", "pymeshlab", "threadpoolctl", "matplotlib", "dask",
                 "distributed", "tqdm"},
     "blender": {"bpy", "numpy", "tomllib"},

@@ -157,16 +157,17 @@ def test_preview_and_distortion(cow, tmp_path):
 
 
 def test_import_meshmark_needs_no_report_or_gltf_libraries():
-    code = ("import sys, meshmark, meshmark.report, meshmark.formats_gltf, meshmark.welding; "
+    code = ("import sys, meshmark, meshmark.report, meshmark.formats, meshmark.usecases_gltf, "
+            "meshmark.welding; "
             "bad = [m for m in ('jinja2', 'matplotlib', 'pygltflib') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
 
 
 def test_large_meshes_are_drawn_as_points(monkeypatch, tmp_path):
-    from meshmark import report
+    from meshmark.report import figures
 
-    monkeypatch.setattr(report, "MAX_DRAWN_FACES", 10)
+    monkeypatch.setattr(figures, "MAX_DRAWN_FACES", 10)
     V, F = grid_mesh(12)
     out = render_preview(tmp_path / "p.png", V, F, np.linalg.norm(V, axis=1))
     assert np.asarray(PIL.open(out).convert("L")).std() > 10

@@ -1,0 +1,23 @@
+"""Evidence a person can read: the HTML verification report, the embed preview and the
+distortion an embedding caused (issue 15).
+
+Optional like ``meshmark.evaluation``: it needs jinja2 and matplotlib (extra
+``meshmark[report]``), imported inside the functions, so ``import meshmark.report`` does
+not; the Blender extension leaves it out (Blender's Python has neither). By role:
+
+* ``evidence`` — what verify saw (``soft_readings``), the key's public parameters, the
+  words of the verdict, file hashes;
+* ``distortion`` — ``embed_distortion`` (MRMS and MSDM2 against the original);
+* ``figures`` — the matplotlib pictures and ``render_preview`` (``embed --preview``);
+* ``html`` — the template, ``write_report`` and ``report_from_verify`` (one call for the
+  front ends).
+"""
+
+from .distortion import MSDM2_MAX_VERTICES, embed_distortion
+from .evidence import file_sha256, key_parameters, soft_readings
+from .figures import MAX_DRAWN_FACES, preview_png, render_preview
+from .html import evidence_from_verify, render_report, report_from_verify, write_report
+
+__all__ = ["MAX_DRAWN_FACES", "MSDM2_MAX_VERTICES", "embed_distortion",
+           "evidence_from_verify", "file_sha256", "key_parameters", "preview_png", "render_preview",
+           "render_report", "report_from_verify", "soft_readings", "write_report"]

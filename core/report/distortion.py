@@ -1,0 +1,110 @@
+"""The distortion an embedding caused, against the original: MRMS (numpy/scipy, the
+benchmark's measure without pymeshlab) and MSDM2 (``meshmark.evaluation.msdm2``).
+
+MSDM2 costs far more than MRMS (it computes curvatures at three scales over the whole
+surface); above ``MSDM2_MAX_VERTICES`` referenced vertices ``embed_distortion`` skips it
+unless asked explicitly, and says so in ``msdm2_skipped`` (docs/REPORT.md has the
+measured costs).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from ..errors import MeshmarkError
+from ..mesh import bbox_diagonal, referenced_mask, validate_mesh
+
+__all__ = ["MAX_SAMPLES", "MIN_SAMPLES", "MSDM2_MAX_VERTICES", "embed_distortion"]
+
+#: Samples of the surface for the MRMS-like distance: clip(3 × faces, MIN, MAX).
+MIN_SAMPLES, MAX_SAMPLES = 30_000, 300_000
+#: Above this many referenced vertices MSDM2 is skipped by default (see the module doc).
+MSDM2_MAX_VERTICES = 100_000
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+
+def _surface_samples(V: np.ndarray, F: np.ndarray, n: int
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Deterministic area-uniform points (the scheme of meshlab_filters.distance, so the
+    two MRMS values are comparable): systematic sampling of the cumulative area.
+
+    Returns (P (n, 3), triangle (n,), barycentric weights (n, 3))."""
+    A, B, C = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(B - A, C - A), axis=1)
+    cdf = np.cumsum(area)
+    q = (np.arange(n) + 0.5) * (cdf[-1] / n)
+    tri = np.minimum(np.searchsorted(cdf, q, side="right"), len(F) - 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u1 = np.clip(np.where(area[tri] > 0, (q - (cdf[tri] - area[tri])) / area[tri], 0.5),
+                     0, 1)
+    u2 = (np.arange(n) * _GOLDEN) % 1.0
+    s = np.sqrt(u1)
+    bary = np.stack([1 - s, s * (1 - u2), s * u2], axis=1)
+    P = bary[:, :1] * A[tri] + bary[:, 1:2] * B[tri] + bary[:, 2:] * C[tri]
+    return P, tri, bary
+
+
+def embed_distortion(V: np.ndarray, V_w: np.ndarray, F: np.ndarray, *,
+                     msdm2: bool | None = None) -> dict[str, Any]:
+    """How much an embedding moved the surface, against the original.
+
+    Args:
+        V: (m, 3) original positions; V_w: (m, 3) marked positions; F: (t, 3) triangles.
+        msdm2: also compute MSDM2 (``meshmark.evaluation.msdm2.msdm2``, Lavoué 2011);
+            None (default): only up to ``MSDM2_MAX_VERTICES`` referenced vertices.
+
+    Returns {"mrms_percent": max of the two one-sided RMS surface distances (area-uniform
+    samples → closest point on the other surface, ``evaluation.msdm2.closest_points``),
+    % of the original's bbox diagonal — the benchmark's MRMS, computed without pymeshlab;
+    "hausdorff_percent": the largest sampled distance, %; "max_displacement_percent" and
+    "rms_displacement_percent": vertex displacement |V_w − V| over the referenced
+    vertices, %; "msdm2": in [0, 1] (0 = identical) or None; "msdm2_skipped": why it is
+    None (or None); "samples": per side; "method": a one-line description}.
+    """
+    from ..evaluation.msdm2 import closest_points
+
+    V, F = validate_mesh(V, F)
+    V_w, _ = validate_mesh(V_w, F)
+    if V_w.shape != V.shape:
+        raise MeshmarkError(f"marked mesh has {len(V_w)} vertices, the original {len(V)}")
+    used = referenced_mask(F, len(V))
+    diag = bbox_diagonal(V, used)
+    n = int(np.clip(3 * len(F), MIN_SAMPLES, MAX_SAMPLES))
+    one_sided = []
+    worst = 0.0
+    for A, B in ((V, V_w), (V_w, V)):
+        P, tri, bary = _surface_samples(A, F, n)
+        Q, _, _ = closest_points(P, B, F)
+        # both meshes share F, so the same barycentric point of the other mesh bounds the
+        # distance from above; closest_points' candidate search can miss the true nearest
+        # triangle on slivers (measured on cow: a 0.27 % "Hausdorff" for a 0.13 % move)
+        twin = (bary[:, :, None] * B[F[tri]]).sum(axis=1)
+        d = np.minimum(np.linalg.norm(P - Q, axis=1), np.linalg.norm(P - twin, axis=1))
+        one_sided.append(float(np.sqrt((d ** 2).mean())))
+        worst = max(worst, float(d.max()))
+    disp = np.linalg.norm(V_w - V, axis=1)[used]
+    out: dict[str, Any] = {
+        "mrms_percent": 100.0 * max(one_sided) / diag,
+        "hausdorff_percent": 100.0 * worst / diag,
+        "max_displacement_percent": 100.0 * float(disp.max()) / diag,
+        "rms_displacement_percent": 100.0 * float(np.sqrt((disp ** 2).mean())) / diag,
+        "msdm2": None,
+        "msdm2_skipped": None,
+        "samples": n,
+        "method": "MRMS = max of the two one-sided RMS point-to-surface distances over "
+                  f"{n} area-uniform samples per side (numpy/scipy, no pymeshlab)",
+    }
+    n_used = int(used.sum())
+    if msdm2 is None and n_used > MSDM2_MAX_VERTICES:
+        out["msdm2_skipped"] = (f"{n_used} vertices > {MSDM2_MAX_VERTICES} "
+                                "(meshmark.report.MSDM2_MAX_VERTICES): too slow")
+    elif msdm2 is False:
+        out["msdm2_skipped"] = "not asked for"
+    else:
+        from ..evaluation.msdm2 import msdm2 as _msdm2
+
+        out["msdm2"] = float(_msdm2(V, F, V_w, F))
+    return out
+
