@@ -7,6 +7,10 @@ Reading
 records, in file order, all of them (unreferenced vertices kept, no splitting at UV or
 normal seams), and whose ``F`` holds the faces, polygons fan-triangulated.
 
+* glTF 2.0 (``.gltf``, ``.glb``; ``gltf``, pygltflib's document model): the whole default
+  scene, node transforms applied, seam copies welded — the view a suspect is verified
+  in. A glTF is marked and written back mesh by mesh by its own use case
+  (``meshmark.usecases_gltf``), which keeps everything but the positions.
 * OBJ, OFF (ASCII) and PLY (ASCII, binary little/big endian, ``face`` and ``tristrips``
   elements) are parsed here with numpy (``obj``, ``off``, ``ply``). pymeshlab 2025.7 reads
   the 20 shared meshes with the right counts and exact float64 values, but it was
@@ -61,7 +65,7 @@ import numpy as np
 
 from ..errors import MeshError
 from ..files import FileSet, Writer
-from . import obj, off, ply
+from . import gltf, obj, off, ply
 from .common import (
     BinaryPlyLayout,
     LoadedMesh,
@@ -79,6 +83,8 @@ __all__ = [
     "Fallback",
     "LoadedMesh",
     "NATIVE_FORMATS",
+    "SCENE_FORMATS",
+    "is_scene",
     "load_mesh",
     "mesh_writer",
     "mesh_writer_like",
@@ -89,19 +95,38 @@ __all__ = [
 
 @dataclass(frozen=True)
 class Format:
-    """One entry of the loader table: parse a file's bytes, serialise (V, F)."""
+    """One entry of the loader table: parse a file's bytes, serialise (V, F).
+
+    scene: the file is a scene of several meshes whose positions are patched in place
+    (glTF): ``read`` gives the whole scene as one welded mesh (to verify a suspect),
+    ``to_bytes`` is None (a scene cannot be rebuilt from arrays), and marking or
+    verifying the file itself goes through its own use case
+    (``meshmark.usecases_gltf.embed_gltf`` / ``verify_gltf``), which front ends pick by
+    this flag.
+    """
 
     read: Callable[[bytes, Path], LoadedMesh]
-    to_bytes: Callable[[np.ndarray, np.ndarray], bytes]
+    to_bytes: Callable[[np.ndarray, np.ndarray], bytes] | None
+    scene: bool = False
 
 
-#: The formats meshmark reads and writes itself (lower-case extension, no dot).
+#: The formats meshmark reads (and, but for the scenes, writes) itself (lower-case
+#: extension, no dot).
 FORMATS: dict[str, Format] = {
     "obj": Format(obj.read, obj.to_bytes),
     "off": Format(off.read, off.to_bytes),
     "ply": Format(ply.read, ply.to_bytes),
+    "glb": Format(gltf.read_for_table, None, scene=True),
+    "gltf": Format(gltf.read_for_table, None, scene=True),
 }
 NATIVE_FORMATS = tuple(FORMATS)
+SCENE_FORMATS = tuple(ext for ext, fmt in FORMATS.items() if fmt.scene)
+
+
+def is_scene(path: str | os.PathLike) -> bool:
+    """True for a file of a scene format (``.gltf``/``.glb``): see ``Format.scene``."""
+    fmt = FORMATS.get(ext_of(Path(path)))
+    return fmt is not None and fmt.scene
 
 
 class Fallback(Protocol):
@@ -181,6 +206,9 @@ def mesh_writer(V: np.ndarray, F: np.ndarray, out_path: str | os.PathLike, *,
     if not ext:
         raise MeshError(f"cannot write {p}: no file extension, so the format is unknown")
     fmt = FORMATS.get(ext)
+    if fmt is not None and fmt.scene:
+        raise MeshError(f"cannot write {p} from a mesh: a .{ext} file is written only as a "
+                        f"marked copy of a .{ext} input (meshmark embed IN.{ext} OUT.{ext})")
     if fmt is not None:
         data = fmt.to_bytes(V, F)
         return lambda tmp: tmp.write_bytes(data)
