@@ -170,22 +170,40 @@ def embed_watermark(ms: pymeshlab.MeshSet, *, key_path: str | os.PathLike, seed:
 
 def verify_watermark(ms: pymeshlab.MeshSet, *, original_id: int, suspect_id: int,
                      key_path: str | os.PathLike,
-                     threshold: float = defaults.DEFAULT_THRESHOLD) -> dict[str, Any]:
+                     threshold: float = defaults.DEFAULT_THRESHOLD,
+                     report_path: str | os.PathLike | None = None,
+                     force: bool = False) -> dict[str, Any]:
     """Is the key's watermark in layer ``suspect_id``, given the original in ``original_id``?
 
     The suspect may have been attacked (any connectivity, pose, scale); the core
     registers and resamples it onto the original. Layers are not modified.
 
+    report_path: also write the HTML verification report there (``meshmark.report``;
+    needs jinja2 and matplotlib); the key file is hashed in its record (the layers have
+    no files). force: replace an existing report.
+
     Returns:
         ``meshmark.VerifyResult.to_dict()``: ``present``, ``correlation``, ``threshold``,
-        ``bits``, ``bit_errors``, ``false_positive_probability``, ``message``, ...
+        ``bits``, ``bit_errors``, ``false_positive_probability``, ``message``, ...; with
+        ``report_path`` also ``report`` (its path).
 
     Raises:
         MeshError: no such layer; KeyFormatError: missing or corrupt key;
-        KeyMismatchError: the key belongs to another original.
+        KeyMismatchError: the key belongs to another original; FileError: the report
+        cannot be written (checked before verifying).
     """
+    if report_path is not None:
+        check_target(report_path, force=force)
     key = meshmark.Key.load(Path(key_path))  # KeyFormatError if missing or corrupt
     V0, F0 = mesh_to_arrays(_layer(ms, original_id, "original_id"))
     Vs, Fs = mesh_to_arrays(_layer(ms, suspect_id, "suspect_id"))
     result = meshmark.verify(V0, F0, Vs, Fs, key, threshold=threshold)
-    return result.to_dict()
+    doc = result.to_dict()
+    if report_path is not None:
+        from meshmark.report import report_from_verify
+
+        info = report_from_verify(report_path, V_original=V0, F_original=F0, V_suspect=Vs,
+                                  F_suspect=Fs, key=key, result=result, force=force,
+                                  files={"key": key_path})
+        doc["report"] = info["path"]
+    return doc

@@ -211,3 +211,32 @@ def test_embed_tangent_option_sets_the_keys_tangential_gain(tmp_path, capsys):
               "--tangent", "-1"])
     assert exit_info.value.code == 2 and "--tangent" in capsys.readouterr().err
     assert not (tmp_path / "x.obj").exists()
+
+
+def test_embed_prints_its_distortion_and_writes_the_preview(tmp_path, capsys):
+    src = shared_mesh("cow.obj")
+    out, key, png = tmp_path / "m.obj", tmp_path / "k.json", tmp_path / "p.png"
+    capsys.readouterr()
+    assert main(["embed", str(src), str(out), "--key", str(key), "--seed", "3",
+                 "--preview", str(png), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)["distortion"]
+    assert 0 < d["mrms_percent"] < 0.05 and 0 < d["msdm2"] < 1 and d["msdm2_skipped"] is None
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    # the preview is one of the embed's outputs: an existing one stops it before any work
+    code, err = run_error(capsys, ["embed", str(src), str(tmp_path / "n.obj"), "--key",
+                                   str(tmp_path / "n.json"), "--preview", str(png)])
+    assert_one_clear_line(code, err, "exists")
+    assert not (tmp_path / "n.obj").exists() and not (tmp_path / "n.json").exists()
+
+
+def test_verify_report_keeps_the_verdict_as_exit_code(marked_cow, tmp_path, capsys):
+    report = tmp_path / "r.html"
+    code, doc = verify_json(capsys, marked_cow / "cow.obj", marked_cow / "cow.obj",
+                            marked_cow / "key.json", "--report", str(report))
+    assert code == 1 and not doc["present"] and doc["report"] == str(report)
+    html = report.read_text(encoding="utf-8")
+    assert "was NOT found" in html and "cow.obj" in html
+    code, err = run_error(capsys, ["verify", str(marked_cow / "cow.obj"),
+                                   str(marked_cow / "marked.obj"), "--key",
+                                   str(marked_cow / "key.json"), "--report", str(report)])
+    assert_one_clear_line(code, err, "exists")

@@ -10,6 +10,7 @@ import pymeshlab
 import pytest
 
 import meshmark
+import meshmark.report
 from meshlab_filters.filters import (
     arrays_to_mesh,
     embed_watermark,
@@ -163,3 +164,16 @@ def test_verify_reports_missing_key_and_unknown_layer(embedded, tmp_path: Path) 
                          key_path=tmp_path / "missing.json")
     with pytest.raises(MeshError, match="no mesh with id 99"):
         verify_watermark(ms, original_id=0, suspect_id=99, key_path=key_path)
+
+
+def test_verify_writes_the_report_when_asked(embedded, tmp_path: Path) -> None:
+    ms, info, key_path, _ = embedded
+    report = tmp_path / "r.html"
+    hit = verify_watermark(ms, original_id=info["original_id"], suspect_id=info["layer_id"],
+                           key_path=key_path, report_path=report)
+    assert hit["present"] and hit["report"] == str(report)
+    html = report.read_text(encoding="utf-8")
+    assert "IS present" in html and meshmark.report.file_sha256(key_path) in html
+    with pytest.raises(MeshmarkError, match="exists"):  # checked before verifying
+        verify_watermark(ms, original_id=info["original_id"], suspect_id=info["layer_id"],
+                         key_path=key_path, report_path=report)

@@ -511,3 +511,77 @@ def test_randomly_corrupted_documents_fail_with_mesh_error_only(tmp_path):
                 assert p.V.shape[1] == 3 and p.F.shape[1] == 3
         except MeshError as exc:
             assert "\n" not in str(exc)
+
+
+def test_loader_table_reads_a_scene_welded_and_refuses_to_write_one(tmp_path, seam_grid):
+    from meshmark import formats
+
+    V, F, uv = seam_grid
+    src = make_gltf(tmp_path / "s.glb", [{"V": V, "F": F, "uv": uv}], translation=(1, 2, 3))
+    loaded = formats.load_mesh(src)
+    Vw, Fw = load_gltf_mesh(src, weld=True)
+    assert np.array_equal(loaded.V, Vw) and np.array_equal(loaded.F, Fw)
+    assert len(loaded.V) < len(V) and formats.is_scene(src) and not loaded.patchable
+    with pytest.raises(MeshError, match="marked copy"):
+        formats.mesh_writer(Vw, Fw, tmp_path / "x.glb")
+
+
+def test_side_file_folders_are_created_and_removed_on_failure(tmp_path):
+    from meshmark.files import FileSet
+
+    with FileSet() as files:
+        files.add_bytes(tmp_path / "a" / "b" / "t.png", b"png", make_folders=True)
+        # not committed: the file and the folders it created are gone
+    assert not (tmp_path / "a").exists()
+    with FileSet() as files:
+        files.add_bytes(tmp_path / "a" / "b" / "t.png", b"png", make_folders=True)
+        files.commit()
+    assert (tmp_path / "a" / "b" / "t.png").read_bytes() == b"png"
+
+
+def test_cli_embeds_and_verifies_a_glb_with_preview_and_report(tmp_path, cow, capsys):
+    from meshlab_filters.cli import main
+
+    V, F, uv = _uv_seam_mesh(*cow)
+    src = make_gltf(tmp_path / "cow.glb", [{"V": V, "F": F, "uv": uv, "name": "cow"}])
+    out, key = tmp_path / "marked.glb", tmp_path / "k.json"
+    capsys.readouterr()
+    assert main(["embed", str(src), str(out), "--key", str(key), "--seed", "4",
+                 "--preview", str(tmp_path / "p.png"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["meshes"][0]["key"] == str(key) and not doc["skipped"]
+    assert 0 < doc["distortion"]["mrms_percent"] < 0.1 and 0 < doc["distortion"]["msdm2"] < 1
+    assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    report = tmp_path / "r.html"
+    assert main(["verify", str(src), str(out), "--key", str(key), "--report", str(report),
+                 "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["present"] and doc["meshes"]["cow"]["bit_errors"] == 0
+    assert doc["reports"] == {"cow": str(report)} and "IS present" in report.read_text()
+    # the exit code is still the verdict; an existing report needs --force
+    assert main(["verify", str(src), str(src), "--key", str(key), "--report", str(report),
+                 "--force"]) == 1
+    assert "was NOT found" in report.read_text()
+
+
+def test_cli_verifies_a_glb_suspect_of_an_obj_original(tmp_path, capsys):
+    from meshlab_filters.cli import main
+    from meshlab_filters.io import load_mesh
+
+    from .conftest import shared_mesh
+
+    src = shared_mesh("cow.obj")
+    marked, key = tmp_path / "m.obj", tmp_path / "k.json"
+    assert main(["embed", str(src), str(marked), "--key", str(key), "--seed", "2",
+                 "--quiet"]) == 0
+    m = load_mesh(marked)
+    Vs, Fs, uv = _uv_seam_mesh(m.V, m.F)
+    glb = make_gltf(tmp_path / "s.glb", [{"V": Vs, "F": Fs, "uv": uv}],
+                    translation=(0.3, -2, 1), scale=(2, 2, 2))
+    report = tmp_path / "r.html"
+    capsys.readouterr()
+    assert main(["verify", str(src), str(glb), "--key", str(key), "--report",
+                 str(report)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("watermark PRESENT") and lines[1] == f"report: {report}"
+    assert report.stat().st_size > 10_000

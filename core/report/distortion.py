@@ -21,8 +21,10 @@ __all__ = ["MAX_SAMPLES", "MIN_SAMPLES", "MSDM2_MAX_VERTICES", "embed_distortion
 
 #: Samples of the surface for the MRMS-like distance: clip(3 × faces, MIN, MAX).
 MIN_SAMPLES, MAX_SAMPLES = 30_000, 300_000
-#: Above this many referenced vertices MSDM2 is skipped by default (see the module doc).
-MSDM2_MAX_VERTICES = 100_000
+#: Above this many referenced vertices MSDM2 is skipped by default: it was measured at
+#: ~2 s on cow (2,903 vertices) and ~16 s on the Stanford bunny (35,947) on two shared
+#: cores, roughly linear, so ~25 s at the cap (docs/REPORT.md).
+MSDM2_MAX_VERTICES = 50_000
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
 def _surface_samples(V: np.ndarray, F: np.ndarray, n: int

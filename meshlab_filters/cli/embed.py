@@ -1,4 +1,11 @@
-"""``meshmark embed ORIGINAL OUTPUT --key KEY``: the embed use case with files."""
+"""``meshmark embed ORIGINAL OUTPUT --key KEY``: the embed use case with files.
+
+A scene format (``.gltf``/``.glb``, ``meshmark.formats.Format.scene``) goes through its own
+use case, ``meshmark.usecases_gltf.embed_gltf`` (positions patched, everything else kept,
+one key per glTF mesh). Either way the distortion the mark caused is measured against the
+original (``meshmark.report.embed_distortion``: MRMS and MSDM2) and printed, and
+``--preview`` renders its heat map.
+"""
 
 from __future__ import annotations
 
@@ -8,15 +15,24 @@ import secrets
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from meshlab_filters.cli.options import Progress, parse_seed, positive
 from meshmark import defaults
+from meshmark.errors import InputError
 from meshmark.files import check_target
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("embed", help="watermark a mesh and write its secret key")
-    p.add_argument("original", help="mesh to watermark (any format pymeshlab reads)")
-    p.add_argument("output", help="watermarked mesh to write (same format as ORIGINAL)")
+    p.add_argument("original", help="mesh to watermark: OBJ, OFF, PLY, glTF (.gltf/.glb), or "
+                                    "any format pymeshlab reads")
+    p.add_argument("output", help="watermarked mesh to write; the format is OUTPUT's "
+                                  "extension. Same extension as ORIGINAL: the original file "
+                                  "with only its positions changed (quads, UVs, materials, "
+                                  "glTF nodes kept); another extension: a plain triangle mesh "
+                                  "in that format (e.g. OFF in, binary PLY out). A .gltf/.glb "
+                                  "is written only as .gltf/.glb respectively")
     p.add_argument("--key", required=True, help="secret key file to write (JSON)")
     p.add_argument("--seed", type=parse_seed, default=None,
                    help="secret seed (default: a fresh random one, stored in the key)")
@@ -49,19 +65,50 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also store the original and its key in the owner registry")
     p.add_argument("--registry", default=None,
                    help="registry folder for --register (default: the per-user registry)")
-    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.add_argument("--preview", metavar="PNG", default=None,
+                   help="also write a heat map of where the mark moved the surface (PNG)")
+    p.add_argument("--quiet", action="store_true",
+                   help="print nothing on success (and skip measuring the distortion)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=cmd_embed)
 
 
+def _options(args: argparse.Namespace) -> dict[str, Any]:
+    """The embed options common to both use cases."""
+    return dict(bits=args.bits, message=args.message, patch_size=args.patch_size,
+                band=args.band, scheme=args.scheme, adaptive=args.adaptive or None,
+                tangent=args.tangent)
+
+
+def _shown(args: argparse.Namespace) -> bool:
+    """Whether the distortion is printed (``--quiet`` without ``--json`` prints nothing)."""
+    return args.json or not args.quiet
+
+
+def _distortion_words(d: dict[str, Any]) -> str:
+    msdm2 = (f"MSDM2 {d['msdm2']:.4f}" if d["msdm2"] is not None
+             else f"MSDM2 skipped ({d['msdm2_skipped']})")
+    return f"MRMS {d['mrms_percent']:.4f} %, {msdm2}"
+
+
 def cmd_embed(args: argparse.Namespace) -> int:
-    from meshlab_filters.io import PYMESHLAB, load_mesh
     from meshmark import formats
-    from meshmark.usecases import Output, embed_and_save
 
     out, key_path, src = Path(args.output), Path(args.key), Path(args.original)
-    for target in (out, key_path):  # before reading the mesh
+    targets = [out, key_path] + ([Path(args.preview)] if args.preview else [])
+    for target in targets:  # before reading the mesh
         check_target(target, force=args.force, protect=[src])
+    if formats.is_scene(src):
+        return _embed_scene(args, src, out, key_path)
+    return _embed_mesh(args, src, out, key_path)
+
+
+def _embed_mesh(args: argparse.Namespace, src: Path, out: Path, key_path: Path) -> int:
+    from meshlab_filters.io import PYMESHLAB, load_mesh
+    from meshmark import formats
+    from meshmark.report import embed_distortion
+    from meshmark.usecases import Output, embed_and_save
+
     mesh = load_mesh(src)
     seed = args.seed if args.seed is not None else secrets.randbelow(2**31)
     budget = None
@@ -76,26 +123,73 @@ def cmd_embed(args: argparse.Namespace) -> int:
         def after(_outcome: Any) -> dict[str, Any]:
             return register_after_embed(src, key_path, args.registry)
 
+    outputs = [Output(out, lambda V_w: formats.mesh_writer_like(mesh, V_w, out,
+                                                                fallback=PYMESHLAB))]
+    if args.preview:
+        from meshmark.report import preview_png
+
+        def preview(V_w: Any) -> Any:
+            data = preview_png(mesh.V, mesh.F, np.linalg.norm(V_w - mesh.V, axis=1))
+            return lambda tmp: tmp.write_bytes(data)
+
+        # one of the embed's outputs: written with the mesh and the key, all or nothing
+        outputs.append(Output(Path(args.preview), preview))
     outcome = embed_and_save(
-        mesh.V, mesh.F, key_path=key_path,
-        outputs=[Output(out, lambda V_w: formats.mesh_writer_like(mesh, V_w, out,
-                                                                  fallback=PYMESHLAB))],
+        mesh.V, mesh.F, key_path=key_path, outputs=outputs,
         strength=args.strength, budget=budget, force=args.force, protect=[src], after=after,
         progress=Progress("embedding", enabled=None if not args.quiet else False),
-        seed=seed, bits=args.bits, message=args.message, patch_size=args.patch_size,
-        band=args.band, scheme=args.scheme, adaptive=args.adaptive or None,
-        tangent=args.tangent)
+        seed=seed, **_options(args))
     key, achieved, entry = outcome.key, outcome.distortion, outcome.after
+    # measured only when shown: it costs about as much as the embedding itself
+    distortion = embed_distortion(mesh.V, outcome.V_w, mesh.F) if _shown(args) else None
     summary = {"output": str(out), "key": str(key_path), "scheme": key.scheme,
                "bits": key.bits, "strength": key.strength, "alpha": key.alpha,
-               "patches": key.n_patches, "mrms": achieved, "registered": entry}
+               "patches": key.n_patches, "mrms": achieved, "distortion": distortion,
+               "preview": args.preview, "registered": entry}
     if args.json:
         print(json.dumps(summary))
     elif not args.quiet:
-        extra = f", MRMS {achieved:.4f} %" if achieved is not None else ""
+        budget_words = (f" within --max-mrms (pymeshlab MRMS {achieved:.4f} %)"
+                        if achieved is not None else "")
         print(f"watermarked {src} -> {out} ({key.bits} bits, scheme {key.scheme}, "
-              f"{key.n_patches} sub-meshes, strength {key.strength:.3g}{extra}); "
+              f"{key.n_patches} sub-meshes, strength {key.strength:.3g}{budget_words}; "
+              f"{_distortion_words(distortion)}); "
               f"key: {key_path} — keep it and the original safe")
+        if args.preview:
+            print(f"preview: {args.preview}")
         if entry is not None:
             print(f"registered as {entry.get('id')}")
+    return 0
+
+
+def _embed_scene(args: argparse.Namespace, src: Path, out: Path, key_path: Path) -> int:
+    """A .gltf/.glb: ``embed_gltf`` (mesh by mesh, one key per glTF mesh)."""
+    from meshmark.report import embed_distortion, render_preview
+    from meshmark.usecases_gltf import embed_gltf, gltf_displacement
+
+    for option, given in (("--max-mrms", args.max_mrms is not None),
+                          ("--register", args.register)):
+        if given:  # both need one mesh array; a scene is marked mesh by mesh
+            raise InputError(f"{option} is not available for a glTF scene ({src.name})")
+    strength = {} if args.strength is None else {"strength": args.strength}
+    info = embed_gltf(src, out, key_path, force=args.force, seed=args.seed, **strength,
+                      **_options(args))
+    # measured on what was written: the whole scene in the world frame, seams welded
+    V, V_w, F = gltf_displacement(src, out)
+    distortion = embed_distortion(V, V_w, F) if _shown(args) else None
+    if args.preview:
+        render_preview(args.preview, V, F, np.linalg.norm(V_w - V, axis=1), force=args.force)
+    summary = {**info, "distortion": distortion, "preview": args.preview}
+    if args.json:
+        print(json.dumps(summary))
+    elif not args.quiet:
+        keys = ", ".join(m["key"] for m in info["meshes"])
+        print(f"watermarked {src} -> {out} ({len(info['meshes'])} of "
+              f"{len(info['meshes']) + len(info['skipped'])} meshes marked; "
+              f"{_distortion_words(distortion)}); key: {keys} — keep it and the original "
+              "safe")
+        for s in info["skipped"]:
+            print(f"not marked: mesh {s['mesh']} ({s['name'] or 'unnamed'}): {s['reason']}")
+        if args.preview:
+            print(f"preview: {args.preview}")
     return 0

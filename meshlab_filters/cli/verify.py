@@ -1,15 +1,23 @@
-"""``meshmark verify ORIGINAL SUSPECT --key KEY`` (or ``SUSPECT --registry DIR``)."""
+"""``meshmark verify ORIGINAL SUSPECT --key KEY`` (or ``SUSPECT --registry DIR``).
+
+A glTF ORIGINAL (``.gltf``/``.glb``) is checked mesh by mesh with its per-mesh keys
+(``meshmark.usecases_gltf.check_gltf``); a glTF SUSPECT of any original is read through
+the loader table (whole scene, welded). ``--report`` writes the HTML evidence
+(``meshmark.report``); the exit code stays the verdict.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 from typing import Any
 
 import meshmark
 from meshlab_filters.cli.options import Progress
 from meshmark import defaults
-from meshmark.errors import MeshmarkError
+from meshmark.errors import InputError, MeshmarkError
+from meshmark.files import FileSet, check_target
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -24,15 +32,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--registry", default=None,
                    help="identify the original in this registry (no ORIGINAL/--key needed)")
+    p.add_argument("--report", metavar="HTML", default=None,
+                   help="also write a self-contained HTML report (verdict in words, "
+                        "pictures, SHA-256 record); for a glTF original with several "
+                        "marked meshes, one report per mesh, HTML stem + '.<mesh label>'")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --report")
     p.set_defaults(func=cmd_verify)
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
     from meshlab_filters.io import load_mesh
+    from meshmark import formats
 
     if args.registry is not None:
         if len(args.meshes) != 1:
             raise MeshmarkError("with --registry give only the SUSPECT mesh")
+        if args.report:
+            raise InputError("--report needs ORIGINAL SUSPECT --key KEY, not --registry")
         from meshlab_filters.cli.registry import identify_and_verify
 
         entry, result, tried = identify_and_verify(args.meshes[0], args.registry,
@@ -40,6 +56,10 @@ def cmd_verify(args: argparse.Namespace) -> int:
         return report_verify(args, result, extra={"original": entry, "tried": tried})
     if len(args.meshes) != 2 or args.key is None:
         raise MeshmarkError("verify needs ORIGINAL SUSPECT --key KEY (or SUSPECT --registry DIR)")
+    if args.report:
+        check_target(args.report, force=args.force)  # before the work
+    if formats.is_scene(args.meshes[0]):
+        return _verify_scene(args)
     key = meshmark.Key.load(args.key)
     original = load_mesh(args.meshes[0])
     suspect = load_mesh(args.meshes[1])
@@ -47,7 +67,69 @@ def cmd_verify(args: argparse.Namespace) -> int:
                              threshold=args.threshold,
                              progress=Progress("verifying", enabled=None if not args.json
                                                else False))
-    return report_verify(args, result)
+    extra = None
+    if args.report:
+        from meshmark.report import report_from_verify
+
+        info = report_from_verify(
+            args.report, V_original=original.V, F_original=original.F, V_suspect=suspect.V,
+            F_suspect=suspect.F, key=key, result=result, force=args.force,
+            files={"original": args.meshes[0], "suspect": args.meshes[1], "key": args.key})
+        extra = {"report": info["path"]}
+    return report_verify(args, result, extra=extra)
+
+
+def _verify_scene(args: argparse.Namespace) -> int:
+    """A glTF original: every mesh with a key; present when any of them is."""
+    from meshlab_filters.io import load_mesh
+    from meshmark import formats
+    from meshmark.usecases_gltf import check_gltf
+
+    original, suspect_path = args.meshes
+    suspect: Any = suspect_path
+    if not formats.is_scene(suspect_path):
+        loaded = load_mesh(suspect_path)
+        suspect = (loaded.V, loaded.F)
+    checks = check_gltf(original, suspect, args.key, threshold=args.threshold)
+    reports: dict[str, str] = {}
+    if args.report:
+        from meshmark.report import evidence_from_verify, render_report
+
+        base = Path(args.report)
+        with FileSet(force=args.force) as files:  # every report or none
+            for c in checks:
+                path = base if len(checks) == 1 else base.with_name(
+                    f"{base.stem}.{c.label}{base.suffix or '.html'}")
+                html, _ = render_report(**evidence_from_verify(
+                    V_original=c.V_original, F_original=c.F_original,
+                    V_suspect=c.V_suspect, F_suspect=c.F_suspect, key=c.key,
+                    result=c.result,
+                    files={"original": original, "suspect": suspect_path,
+                           "key": c.key_path}))
+                reports[c.label] = str(files.add_bytes(path, html))
+            files.commit()
+    docs = {c.label: c.result.to_dict() for c in checks}
+    present = any(d["present"] for d in docs.values())
+    if args.json:
+        print(json.dumps({"present": present, "meshes": docs,
+                          **({"reports": reports} if reports else {})}))
+    else:
+        for label, d in docs.items():
+            print(f"mesh {label}: " + verdict_line(d))
+        for label, path in reports.items():
+            print(f"report ({label}): {path}")
+    return 0 if present else 1
+
+
+def verdict_line(doc: dict[str, Any]) -> str:
+    """One line of a ``VerifyResult.to_dict()``."""
+    verdict = "PRESENT" if doc["present"] else "absent"
+    line = (f"watermark {verdict}: correlation {doc['correlation']:.4f} "
+            f"(threshold {doc['threshold']}), {doc['bit_errors']}/{doc['bits']} bit errors, "
+            f"false-positive probability {doc['false_positive_probability']:.3g}")
+    if doc.get("message") is not None:
+        line += f", message {doc['message']!r}"
+    return line
 
 
 def report_verify(args: argparse.Namespace, result: Any, extra: dict | None = None) -> int:
@@ -62,13 +144,10 @@ def report_verify(args: argparse.Namespace, result: Any, extra: dict | None = No
     if args.json:
         print(json.dumps(doc))
     else:
-        verdict = "PRESENT" if doc["present"] else "absent"
-        line = (f"watermark {verdict}: correlation {doc['correlation']:.4f} "
-                f"(threshold {doc['threshold']}), {doc['bit_errors']}/{doc['bits']} bit errors, "
-                f"false-positive probability {doc['false_positive_probability']:.3g}")
-        if doc.get("message") is not None:
-            line += f", message {doc['message']!r}"
+        line = verdict_line(doc)
         if extra and extra.get("original"):
             line += f", original: {extra['original']}"
         print(line)
+        if extra and extra.get("report"):
+            print(f"report: {extra['report']}")
     return 0 if doc["present"] else 1
