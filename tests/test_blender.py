@@ -135,7 +135,8 @@ def test_bundled_core_copy_imports_as_a_subpackage(tmp_path: Path) -> None:
             "assert m.embed and m.verify and m.Key; "
             "import importlib.util as u; "
             "assert u.find_spec('ext.vendor.meshmark.evaluation') is None; "
-            "assert u.find_spec('ext.vendor.meshmark.registry') is None")
+            "assert u.find_spec('ext.vendor.meshmark.registry') is None; "
+            "assert u.find_spec('ext.vendor.meshmark.report') is None")
     proc = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True,
                           text=True, cwd=tmp_path, timeout=120)
     assert proc.returncode == 0, proc.stderr
