@@ -50,11 +50,11 @@ PrimId = tuple[int, int]
 
 
 def fail(path: Path, reason: str) -> MeshError:
+    """The one-line error of an unreadable glTF file (it names the file)."""
     return MeshError(f"cannot read glTF {path}: {reason}")
 
 
-
-# --------------------------------------------------------------------------- helpers
+# --------------------------------------------------------------------------- checks
 
 
 def nonneg_int(value: Any, path: Path, what: str) -> int:
@@ -151,8 +151,7 @@ def parse_glb(raw: bytes, path: Path) -> tuple[bytes, bytes | None, list[tuple[i
     return chunks[0][1], bin_chunk, others
 
 
-
-# --------------------------------------------------------------------------- writing
+# --------------------------------------------------------------------------- stored values
 
 
 def encode(values: np.ndarray, acc: dict[str, Any], where: str) -> np.ndarray:
