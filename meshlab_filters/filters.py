@@ -192,7 +192,10 @@ def verify_watermark(ms: pymeshlab.MeshSet, *, original_id: int, suspect_id: int
         KeyMismatchError: the key belongs to another original; FileError: the report
         cannot be written (checked before verifying).
     """
-    if report_path is not None:
+    if report_path is not None:  # before verifying
+        from meshmark.report import require
+
+        require("jinja2", "matplotlib")
         check_target(report_path, force=force)
     key = meshmark.Key.load(Path(key_path))  # KeyFormatError if missing or corrupt
     V0, F0 = mesh_to_arrays(_layer(ms, original_id, "original_id"))

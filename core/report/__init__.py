@@ -13,11 +13,22 @@ not; the Blender extension leaves it out (Blender's Python has neither). By role
   front ends).
 """
 
+import importlib.util
+
+from ..errors import MeshmarkError
 from .distortion import MSDM2_MAX_VERTICES, embed_distortion
 from .evidence import file_sha256, key_parameters, soft_readings
 from .figures import MAX_DRAWN_FACES, preview_png, render_preview
 from .html import evidence_from_verify, render_report, report_from_verify, write_report
 
-__all__ = ["MAX_DRAWN_FACES", "MSDM2_MAX_VERTICES", "embed_distortion",
+__all__ = ["MAX_DRAWN_FACES", "MSDM2_MAX_VERTICES", "embed_distortion", "require",
            "evidence_from_verify", "file_sha256", "key_parameters", "preview_png", "render_preview",
            "render_report", "report_from_verify", "soft_readings", "write_report"]
+
+
+def require(*modules: str) -> None:
+    """Fail in one line, before any work, when an optional library is missing (a front
+    end calls it for ``--report``: jinja2 + matplotlib; ``--preview``: matplotlib)."""
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    if missing:
+        raise MeshmarkError(f"{' and '.join(missing)} needed: pip install 'meshmark[report]'")

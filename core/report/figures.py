@@ -103,7 +103,11 @@ def png(fig) -> bytes:
 
 
 def _pyplot():
-    import matplotlib
+    try:
+        import matplotlib
+    except ImportError:  # the report extra is optional: say how to get it, in one line
+        raise MeshmarkError("pictures need matplotlib: pip install 'meshmark[report]'"
+                            ) from None
 
     matplotlib.use("Agg", force=True)  # no display: always the raster backend
     import matplotlib.pyplot as plt

@@ -66,7 +66,11 @@ def render_report(*, result: dict[str, Any],
 
     Returns ``(html, number of images)``; ``write_report`` writes it.
     """
-    import jinja2
+    try:
+        import jinja2
+    except ImportError:  # the report extra is optional: say how to get it, in one line
+        raise MeshmarkError("the HTML report needs jinja2: pip install 'meshmark[report]'"
+                            ) from None
 
     V0, F0 = validate_mesh(V_original, F_original)
     figures: list[dict[str, str]] = []

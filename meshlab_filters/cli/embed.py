@@ -98,6 +98,10 @@ def cmd_embed(args: argparse.Namespace) -> int:
     targets = [out, key_path] + ([Path(args.preview)] if args.preview else [])
     for target in targets:  # before reading the mesh
         check_target(target, force=args.force, protect=[src])
+    if args.preview:
+        from meshmark.report import require
+
+        require("matplotlib")
     if formats.is_scene(src):
         return _embed_scene(args, src, out, key_path)
     return _embed_mesh(args, src, out, key_path)

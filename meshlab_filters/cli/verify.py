@@ -56,8 +56,11 @@ def cmd_verify(args: argparse.Namespace) -> int:
         return report_verify(args, result, extra={"original": entry, "tried": tried})
     if len(args.meshes) != 2 or args.key is None:
         raise MeshmarkError("verify needs ORIGINAL SUSPECT --key KEY (or SUSPECT --registry DIR)")
-    if args.report:
-        check_target(args.report, force=args.force)  # before the work
+    if args.report:  # before the work
+        from meshmark.report import require
+
+        require("jinja2", "matplotlib")
+        check_target(args.report, force=args.force)
     if formats.is_scene(args.meshes[0]):
         return _verify_scene(args)
     key = meshmark.Key.load(args.key)
