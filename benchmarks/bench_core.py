@@ -84,6 +84,7 @@ def lapack_floor(V, F, seed: int, scheme: str, fraction: float) -> tuple[float, 
     import scipy.linalg
     from threadpoolctl import threadpool_limits
 
+    from meshmark.defaults import DEFAULT_BAND, DEFAULT_PATCH_SIZE
     from meshmark.mesh import unique_edges
     from meshmark.partition import (
         local_laplacian,
@@ -92,7 +93,6 @@ def lapack_floor(V, F, seed: int, scheme: str, fraction: float) -> tuple[float, 
         submesh_vertices,
     )
     from meshmark.schemes import band_count, get_scheme
-    from meshmark.watermark import DEFAULT_BAND, DEFAULT_PATCH_SIZE
 
     sch = get_scheme(scheme)
     labels = partition_vertices(F, len(V), patch_size=DEFAULT_PATCH_SIZE, seed=seed,

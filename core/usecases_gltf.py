@@ -30,7 +30,7 @@ from .formats.gltf import GltfScene, load_gltf_mesh, read_gltf
 from .formats.gltf_container import PrimId
 from .formats.gltf_write import add_gltf_like
 from .key import Key
-from .watermark import VerifyResult, verify
+from .verification import VerifyResult, verify
 from .welding import embed_welded, weld, welded_pair, welded_suspect
 
 __all__ = ["GltfCheck", "check_gltf", "embed_gltf", "gltf_displacement", "gltf_key_paths",

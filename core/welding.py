@@ -253,7 +253,7 @@ def verify_welded(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.
 
     Returns the ``VerifyResult`` of the welded meshes.
     """
-    from .watermark import verify
+    from .verification import verify
 
     return verify(*welded_pair(V_original, F_original, V_suspect, F_suspect, key), key,
                   **verify_kwargs)

@@ -45,15 +45,17 @@ def soft_readings(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.
     rotation (3×3 list), translation, rms, rms_percent}}.
     """
     from ..alignment.pose import umeyama
+    from ..extraction import extract_soft
     from ..mesh import validate_mesh as _vm
     from ..schemes import get_scheme
-    from ..watermark import align_suspect, extract_soft, spectral_frame
+    from ..verification import align_suspect
+    from ..watermark import spectral_frame
 
     V0, F0 = _vm(V_original, F_original)
     Vs, Fs = _vm(V_suspect, F_suspect)
     sch = get_scheme(key.scheme)
     frame = spectral_frame(V0, F0, key.labels, sch, key.band)
-    V_hat, missing, info = align_suspect(V0, F0, Vs, Fs)
+    V_hat, missing, info = align_suspect(V0, F0, V_suspect=Vs, F_suspect=Fs)
     soft = extract_soft(sch, key, V0, F0, V_hat, missing, frame,
                         tangential=info.get("method") != "icp+remesh")
     used = referenced_mask(F0, len(V0))
