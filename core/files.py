@@ -206,6 +206,7 @@ class FileSet:
         self._pending: list[tuple[Path, Path]] = []
         self._committed: list[Path] = []
         self._journals: list[Path] = []
+        self._folders: list[Path] = []  # created by add(make_folders=True), outermost first
         self._done = False
 
     def check(self, path: str | os.PathLike) -> Path:
@@ -215,12 +216,18 @@ class FileSet:
             raise FileError(f"{p} is given twice as an output")
         return p
 
-    def add(self, path: str | os.PathLike, writer: Writer) -> Path:
+    def add(self, path: str | os.PathLike, writer: Writer, *,
+            make_folders: bool = False) -> Path:
         """Write ``path``'s content under a temporary name now (renamed at ``commit``).
 
+        make_folders: create the missing folders of ``path`` first (a side file copied
+        with its relative path, e.g. ``textures/wood.png``); they belong to this set and
+        are removed again, when left empty, if it is not committed.
         Raises FileError (one line naming the file) when it cannot be written: no
         permission, a full disk, a folder that vanished.
         """
+        if make_folders:
+            self._make_folders(Path(path).parent)
         p = self.check(path)
         try:
             tmp = _temp_path(p)
@@ -234,9 +241,22 @@ class FileSet:
             raise FileError(f"cannot write {p}: {exc.strerror or exc}") from None
         return p
 
-    def add_bytes(self, path: str | os.PathLike, data: bytes | str) -> Path:
+    def add_bytes(self, path: str | os.PathLike, data: bytes | str, *,
+                  make_folders: bool = False) -> Path:
         payload = data.encode("utf-8") if isinstance(data, str) else bytes(data)
-        return self.add(path, lambda tmp: tmp.write_bytes(payload))
+        return self.add(path, lambda tmp: tmp.write_bytes(payload), make_folders=make_folders)
+
+    def _make_folders(self, folder: Path) -> None:
+        missing = []
+        while str(folder) and not folder.exists():
+            missing.append(folder)
+            folder = folder.parent
+        for f in reversed(missing):
+            try:
+                f.mkdir()
+            except OSError as exc:
+                raise FileError(f"cannot create folder {f}: {exc.strerror or exc}") from None
+            self._folders.append(f)
 
     def commit(self) -> list[Path]:
         """Rename every file onto its target, in the order added (the key last)."""
@@ -274,6 +294,12 @@ class FileSet:
                 path.unlink(missing_ok=True)
             _journal_path(path).unlink(missing_ok=True)
         self._committed.clear()
+        for folder in reversed(self._folders):  # innermost first; only if left empty
+            try:
+                folder.rmdir()
+            except OSError:
+                pass
+        self._folders.clear()
 
     def __enter__(self) -> FileSet:
         return self

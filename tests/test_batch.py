@@ -342,7 +342,8 @@ def test_batch_embed_killed_then_resumed(tmp_path, capsys):
     assert len(status) == len(kinds)
     assert all(status[i] == "skipped" for i in done_before)
     assert first_key.read_bytes() == first_bytes
-    leftovers = [p for p in out.rglob("*") if ".tmp" in p.name or p.name.endswith(".partial")]
+    leftovers = [p for p in out.rglob("*") if ".tmp" in p.name or p.name.endswith(".partial")
+                 or p.name.endswith(".meshmark-commit.json")]
     assert leftovers == []
     for i in range(len(kinds)):
         name = f"g{i // 3}/m{i}.obj"

@@ -32,7 +32,7 @@ from meshlab_filters.batch.sources import Source, check_names, key_name, read_in
 from meshlab_filters.batch.workers import FAILED, OK, SKIPPED, embed_item, one_line
 from meshmark import defaults
 from meshmark.errors import MeshmarkError
-from meshmark.files import FileSet
+from meshmark.files import JOURNAL_SUFFIX, FileSet, clean_leftovers
 
 
 @dataclass(frozen=True)
@@ -219,10 +219,14 @@ class EmbedBatch:
 
         mesh_p, key_p = self._paths(it)
         for p in (mesh_p, key_p):
+            clean_leftovers(p)  # the files of a killed run's group commit, stale temp files
             if p.parent.is_dir():
-                # FileSet's temporary names: ".<stem>.<random>.tmp<suffix>" beside the target
+                # and, whatever their age, this item's other FileSet leftovers (temporary
+                # ".<stem>.<pid>.<random>.tmp<suffix>", the commit journal): the folder
+                # lock says no other batch is writing them
                 for tmp in p.parent.glob(f".{p.stem}.*.tmp{p.suffix}"):
                     tmp.unlink(missing_ok=True)
+                p.with_name(f".{p.name}{JOURNAL_SUFFIX}").unlink(missing_ok=True)
         if key_p.is_file():
             if reg is not None:
                 try:
