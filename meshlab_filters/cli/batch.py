@@ -23,7 +23,7 @@ selects the paper's rule. With ``--json`` one JSON object per item is printed on
 it completes.
 
 Exit codes: 0 when every item was processed (whatever the verdicts), 2 when any item
-failed or the batch could not start (one line on stderr).
+failed or the batch could not start (one line on stderr), 3 for an internal error.
 """
 
 from __future__ import annotations
@@ -161,15 +161,13 @@ def register(subparsers: Any) -> None:
 
 
 def handler(args: argparse.Namespace) -> int:
-    """Run ``meshmark batch ...``; returns the exit code (errors raise MeshmarkError)."""
-    try:
-        return _run(args)
-    except (MeshmarkError, KeyboardInterrupt, MemoryError):
-        raise
-    except Exception as exc:  # SPEC §5: never a traceback, never an exit code of 0 or 1
-        from meshlab_filters.batch import one_line
+    """Run ``meshmark batch ...``; returns the exit code.
 
-        raise MeshmarkError(f"batch {args.batch_command} failed: {one_line(exc)}") from exc
+    A bad item is a failed row, never an exception; what a user can cause before the
+    batch starts raises ``MeshmarkError`` (one line, exit 2). Anything else is a bug and
+    is left to :func:`meshlab_filters.cli.main` (one line ``internal error``, exit 3).
+    """
+    return _run(args)
 
 
 def _run(args: argparse.Namespace) -> int:
