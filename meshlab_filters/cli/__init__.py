@@ -6,6 +6,7 @@
     meshmark attack NAME INPUT OUTPUT [--level X] [--seed N]
     meshmark register | list | remove | identify ...     (the owner registry)
     meshmark bench [--quick]
+    meshmark batch embed|scan|verify ...                  (catalogues, on Dask)
     meshmark demo
 
 Each command module has ``register(subparsers)`` (adds its parser, sets ``func``) and
@@ -28,7 +29,7 @@ from meshmark.errors import MeshmarkError
 from meshmark.version import __version__
 
 #: The command modules, in the order ``meshmark --help`` lists them.
-COMMANDS = ("embed", "verify", "attack", "registry", "bench", "demo")
+COMMANDS = ("embed", "verify", "attack", "registry", "bench", "batch", "demo")
 
 
 #: Exit code of an unexpected exception (a bug): distinct from 0/1 (verdicts) and 2.
