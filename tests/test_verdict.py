@@ -139,12 +139,16 @@ def test_marked_copy_is_present_with_a_tiny_false_alarm_and_original_absent(grid
 
 def test_explicit_threshold_keeps_the_paper_rule(grid_marked):
     V, F, V_w, key = grid_marked
-    calibrated = meshmark.verify(V, F, V_w, F, key)
-    paper = meshmark.verify(V, F, V_w, F, key, threshold=1.01)
+    # a noisy copy with 2 bit errors of 32 (correlation 0.87): present by its false-alarm
+    # probability, absent by the paper's rule at threshold 1 (thresholds above 1 are
+    # refused since issue 12)
+    Vs, Fs = noise(V_w, F, 0.3, 0)
+    calibrated = meshmark.verify(V, F, Vs, Fs, key)
+    paper = meshmark.verify(V, F, Vs, Fs, key, threshold=1.0)
     assert calibrated.present and not paper.present
-    assert paper.decision_rule == "correlation ≥ 1.01" and paper.threshold == 1.01
+    assert paper.decision_rule == "correlation ≥ 1" and paper.threshold == 1.0
     assert paper.statistic == calibrated.statistic  # the statistic is still reported
-    assert meshmark.verify(V, F, V_w, F, key, threshold=0.8).present
+    assert meshmark.verify(V, F, Vs, Fs, key, threshold=0.8).present
 
 
 @pytest.mark.parametrize("bad", [0, 1, 1.5, -1e-6, float("nan"), float("inf"), "x", None])
