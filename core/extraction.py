@@ -44,7 +44,14 @@ def partial_projection(B_known: np.ndarray, s_known: np.ndarray, missing_fractio
     """
     G = B_known.T @ B_known if w_known is None else B_known.T @ (w_known[:, None] * B_known)
     lam = RIDGE * missing_fraction * float(np.trace(G)) / max(len(G), 1)
-    return np.linalg.solve(G + lam * np.eye(len(G)), B_known.T @ s_known)
+    rhs = B_known.T @ s_known
+    try:
+        return np.linalg.solve(G + lam * np.eye(len(G)), rhs)
+    except np.linalg.LinAlgError:
+        # Rank-deficient with no ridge (every row known but fewer independent rows than
+        # band vectors, e.g. a channel whose weights vanish on a whole part): the
+        # minimum-norm solution reads what the rows determine instead of crashing.
+        return np.linalg.lstsq(G + lam * np.eye(len(G)), rhs, rcond=None)[0]
 
 
 @dataclass

@@ -226,3 +226,28 @@ def test_simplified_or_retriangulated_copy_is_not_matched(cow):
     Vs = _umbrella(V, F, 7)
     assert remesh.match_vertices(V, F, V_suspect=Vs, F_suspect=F[:-1]) is not None  # control: grows
     assert remesh.match_vertices(V, F, V_suspect=Vs, F_suspect=_flip_one_edge(F[:-1])) is None
+
+
+def test_match_vertices_multipart_mesh_of_very_different_scales():
+    """50 separate parts of radii 1e-3…1: a re-ordered copy, also after noise of 0.1 of
+    each vertex's shortest edge, is matched exactly (a global mean-edge tolerance
+    confused the small parts' vertices)."""
+    from meshmark.alignment.remesh import match_vertices
+    from meshmark.evaluation.attacks import reordering
+    from meshmark.evaluation.synthetic import multipart_mesh
+    from meshmark.mesh import unique_edges
+
+    V, F = multipart_mesh(parts=50, seed=0)
+    E = unique_edges(F)
+    length = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    shortest = np.full(len(V), np.inf)
+    np.minimum.at(shortest, E[:, 0], length)
+    np.minimum.at(shortest, E[:, 1], length)
+    rng = np.random.default_rng(1)
+    for Vs in (V, V + rng.uniform(-1, 1, V.shape) * 0.1 * shortest[:, None]):
+        Va, Fa = reordering(Vs, F, None, 2)
+        matched = match_vertices(V, F, V_suspect=Va, F_suspect=Fa)
+        assert matched is not None
+        V_hat, missing = matched
+        assert not missing.any()
+        np.testing.assert_array_equal(V_hat, Vs)

@@ -239,10 +239,15 @@ def remesh_onto(
     return V_hat, missing
 
 
-# A suspect vertex counts as "the same vertex" of the original when it lies within this
-# fraction of the mean edge length of it (the watermark and light attacks move vertices
-# by far less than an edge).
-MATCH_TOLERANCE = 0.25
+# A suspect vertex counts as "the same vertex" as original vertex i when it lies within
+# this fraction of i's shortest incident edge (in the original). Relative to each vertex's
+# own neighbourhood, not to the mean edge of the whole mesh: a model of many parts at
+# very different scales (a 1 mm bolt beside a 1 m hull) has small parts whose vertices
+# are closer together than a global tolerance (ambiguous) and large parts whose light
+# moves exceed it. Below 1/2, the balls of two adjacent vertices never overlap.
+MATCH_TOLERANCE = 0.4
+# Nearest original vertices looked at per suspect vertex for the per-vertex tolerance.
+_MATCH_CANDIDATES = 8
 # Share of the suspect's vertices a correspondence must reach. Growing across edges
 # cannot reach a piece hanging on by one vertex (a cut through a bow tie); such few
 # vertices are left out (their originals count as missing) rather than cast.
@@ -257,8 +262,8 @@ def match_vertices(V_original: np.ndarray, F_original: np.ndarray, *, V_suspect:
     change that registration undid) keep the surviving vertices and faces of the
     original; ray casting would only approximate what is known exactly, and near a cut
     it hits the far side of thin parts. The correspondence is found by position (each
-    suspect vertex within ``MATCH_TOLERANCE`` mean edge lengths of a distinct original
-    one) or, when an attack moved vertices farther than that, grown face by face from
+    suspect vertex within ``MATCH_TOLERANCE`` of the shortest edge at a distinct
+    original vertex) or, when an attack moved vertices farther than that, grown face by face from
     the faces that do match by position (``_grow_correspondence``). It is accepted only
     if it reaches ``MIN_MATCHED`` of the suspect's vertices and every suspect face on
     matched vertices is a face of the original.
@@ -272,10 +277,8 @@ def match_vertices(V_original: np.ndarray, F_original: np.ndarray, *, V_suspect:
     n1 = int(used1.sum())
     if n1 == 0 or n1 > used0.sum():
         return None
-    tol = MATCH_TOLERANCE * mean_edge_length(V_original, F_original)
-    ids0 = np.flatnonzero(used0)
-    dist, j = cKDTree(V_original[ids0]).query(V_suspect, distance_upper_bound=tol)
-    near = np.where(np.isfinite(dist) & used1, ids0[np.minimum(j, len(ids0) - 1)], -1)
+    near, dist = _nearest_within_tolerance(V_original, F_original, V_suspect, used0)
+    near = np.where(used1, near, -1)
     to_original = near
     if (near[used1] < 0).any() or len(np.unique(near[used1])) != n1:
         to_original = _grow_correspondence(F_original, F_suspect, near, dist)
@@ -291,6 +294,40 @@ def match_vertices(V_original: np.ndarray, F_original: np.ndarray, *, V_suspect:
     missing = used0.copy()
     missing[to_original[mapped]] = False
     return V_hat, missing
+
+
+def _nearest_within_tolerance(V_original: np.ndarray, F_original: np.ndarray,
+                              V_suspect: np.ndarray, used0: np.ndarray
+                              ) -> tuple[np.ndarray, np.ndarray]:
+    """Each suspect vertex's original vertex by position: ((n,) int, -1 = none; (n,) float).
+
+    Candidate i of suspect vertex v (among its ``_MATCH_CANDIDATES`` nearest referenced
+    original vertices) qualifies when |v − V_i| ≤ ``MATCH_TOLERANCE`` × (shortest edge at
+    i); the qualifying one of smallest relative distance |v − V_i| / tol_i wins. The
+    second array is that relative distance (inf where none), dimensionless, which is what
+    ``_grow_correspondence`` orders its seeds by.
+    """
+    Vo = np.asarray(V_original, dtype=np.float64)
+    E = unique_edges(F_original)
+    length = np.linalg.norm(Vo[E[:, 0]] - Vo[E[:, 1]], axis=1)
+    shortest = np.full(len(Vo), np.inf)
+    np.minimum.at(shortest, E[:, 0], length)
+    np.minimum.at(shortest, E[:, 1], length)
+    ids0 = np.flatnonzero(used0)
+    tol = MATCH_TOLERANCE * shortest[ids0]
+    k = min(_MATCH_CANDIDATES, len(ids0))
+    dist, j = cKDTree(Vo[ids0]).query(np.asarray(V_suspect, dtype=np.float64), k=k,
+                                      distance_upper_bound=float(tol.max()))
+    dist, j = dist.reshape(len(V_suspect), k), j.reshape(len(V_suspect), k)
+    valid = j < len(ids0)
+    jj = np.where(valid, j, 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(valid, dist / tol[jj], np.inf)
+    rel[~(rel <= 1.0)] = np.inf  # degenerate (zero-length) edges never qualify
+    best = np.argmin(rel, axis=1)
+    r = np.arange(len(V_suspect))
+    found = np.isfinite(rel[r, best])
+    return np.where(found, ids0[jj[r, best]], -1), np.where(found, rel[r, best], np.inf)
 
 
 # Seeds of ``_grow_correspondence`` that may fail before it gives up.
