@@ -251,3 +251,19 @@ def test_match_vertices_multipart_mesh_of_very_different_scales():
         V_hat, missing = matched
         assert not missing.any()
         np.testing.assert_array_equal(V_hat, Vs)
+
+
+def test_multipart_mesh_marked_and_reordered_reads_exactly():
+    """The mark moves the smallest parts by more than their own edges (its strength is
+    relative to the whole diagonal): they are matched by connectivity, so a re-ordered
+    copy, also after light noise, reads with correlation 1 (ray casting lost them)."""
+    import meshmark
+    from meshmark.evaluation.attacks import noise, reordering
+    from meshmark.evaluation.synthetic import multipart_mesh
+
+    V, F = multipart_mesh(parts=50, seed=0)
+    V_w, key = meshmark.embed(V, F, seed=3)
+    for Vs, Fs in (reordering(V_w, F, None, 1), reordering(*noise(V_w, F, 0.05, 2), None, 1)):
+        r = meshmark.verify(V, F, Vs, Fs, key)
+        assert r.registration["method"] == "icp+matching"
+        assert r.present and r.correlation == 1.0

@@ -35,6 +35,8 @@ farther than (its best crossing, or max_distance) + h, else k grows for it alone
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -281,7 +283,8 @@ def match_vertices(V_original: np.ndarray, F_original: np.ndarray, *, V_suspect:
     near = np.where(used1, near, -1)
     to_original = near
     if (near[used1] < 0).any() or len(np.unique(near[used1])) != n1:
-        to_original = _grow_correspondence(F_original, F_suspect, near, dist)
+        to_original = _grow_correspondence(F_original, F_suspect, near, dist,
+                                           V_original=V_original, V_suspect=V_suspect)
         if to_original is None:
             return None
     mapped = np.flatnonzero(to_original >= 0)
@@ -335,7 +338,8 @@ MAX_FAILED_SEEDS = 32
 
 
 def _grow_correspondence(F_original: np.ndarray, F_suspect: np.ndarray, near: np.ndarray,
-                         dist: np.ndarray) -> np.ndarray | None:
+                         dist: np.ndarray, *, V_original: np.ndarray | None = None,
+                         V_suspect: np.ndarray | None = None) -> np.ndarray | None:
     """(n,) suspect → original vertex map grown across faces (-1 = not reached), or None.
 
     Seeds: suspect faces whose three vertices' nearest original vertices (``near``, -1 =
@@ -346,7 +350,8 @@ def _grow_correspondence(F_original: np.ndarray, F_suspect: np.ndarray, near: np
     edge the original lacks) discards that seed's whole growth — a seed can be wrong
     after an attack moved vertices by about an edge — and the next seed is tried;
     after ``MAX_FAILED_SEEDS`` failures the copy is taken as not made of the original's
-    faces (None).
+    faces (None). With the positions given, separate parts that no seed reached are
+    then matched by their connectivity (``_match_parts``).
     """
     third_o: dict[tuple[int, int], int] = {}
     for a, b, c in np.asarray(F_original, dtype=np.int64).tolist():
@@ -359,8 +364,9 @@ def _grow_correspondence(F_original: np.ndarray, F_suspect: np.ndarray, near: np
     to_original = [-1] * len(img)
     taken: set[int] = set()
 
-    def grow(a: int, b: int, c: int) -> dict[int, int] | None:
-        local = {a: img[a], b: img[b], c: img[c]}
+    def grow(a: int, b: int, c: int, seed: tuple[int, int, int] | None = None
+             ) -> dict[int, int] | None:
+        local = dict(zip((a, b, c), seed or (img[a], img[b], img[c]), strict=True))
         if any(to_original[v] >= 0 or t in taken for v, t in local.items()):
             return None
         used = set(local.values())
@@ -399,7 +405,84 @@ def _grow_correspondence(F_original: np.ndarray, F_suspect: np.ndarray, near: np
         for v, t in local.items():
             to_original[v] = t
             taken.add(t)
+    if V_original is not None and V_suspect is not None:
+        _match_parts(F_original, faces, np.asarray(V_original, dtype=np.float64),
+                     np.asarray(V_suspect, dtype=np.float64), to_original, taken, grow)
     return np.asarray(to_original, dtype=np.int64)
+
+
+# Largest part (vertices) that ``_match_parts`` matches by its connectivity alone: the
+# search tries every face of each candidate part as the image of one suspect face.
+MAX_PART_VERTICES = 300
+
+
+def _match_parts(F_original: np.ndarray, faces: list[list[int]], V_original: np.ndarray,
+                 V_suspect: np.ndarray, to_original: list[int], taken: set[int],
+                 grow: Callable[..., dict[int, int] | None]) -> None:
+    """Match whole separate parts that no seed reached, by connectivity (in place).
+
+    A small part of a multi-part model can be moved by the mark or an attack by more
+    than its own edges (the strength is relative to the whole model's diagonal), so
+    none of its faces matches by position. A suspect part none of whose vertices is
+    matched is paired with the untaken original parts of the same vertex and face
+    counts: one of its faces is mapped onto every face (3 rotations) of each candidate
+    and grown; of the complete, consistent growths the one of least squared distance
+    |V_suspect − V_original|² wins (it also settles a part's symmetries). Parts above
+    ``MAX_PART_VERTICES`` vertices are left out.
+    """
+    Fo = np.asarray(F_original, dtype=np.int64)
+    Fs = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if not len(Fs):
+        return
+    n_o, n_s = len(V_original), len(V_suspect)
+    parts_o = _face_parts(Fo, n_o)
+    parts_s = _face_parts(Fs, n_s)
+    by_size: dict[tuple[int, int], list[int]] = {}
+    for q, (verts, fids) in enumerate(parts_o):
+        if len(verts) <= MAX_PART_VERTICES and not any(t in taken for t in verts.tolist()):
+            by_size.setdefault((len(verts), len(fids)), []).append(q)
+    for verts, fids in parts_s:
+        if len(verts) > MAX_PART_VERTICES or any(to_original[v] >= 0 for v in verts.tolist()):
+            continue
+        a, b, c = Fs[fids[0]].tolist()
+        best: tuple[float, dict[int, int]] | None = None
+        for q in by_size.get((len(verts), len(fids)), []):
+            if any(t in taken for t in parts_o[q][0].tolist()):
+                continue
+            for A, B, C in Fo[parts_o[q][1]].tolist():
+                for seed in ((A, B, C), (B, C, A), (C, A, B)):
+                    local = grow(a, b, c, seed)
+                    if local is None or len(local) != len(verts):
+                        continue
+                    src = np.fromiter(local.keys(), dtype=np.int64)
+                    dst = np.fromiter(local.values(), dtype=np.int64)
+                    err = float(((V_suspect[src] - V_original[dst]) ** 2).sum())
+                    if best is None or err < best[0]:
+                        best = (err, local)
+        if best is not None:
+            for v, t in best[1].items():
+                to_original[v] = t
+                taken.add(t)
+
+
+def _face_parts(F: np.ndarray, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Connected parts of the faces F (t, 3) over n vertices: [(vertex ids, face ids)]."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]]])
+    A = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    _, comp = connected_components(A, directed=False)
+    face_comp = comp[F[:, 0]]
+    used = np.zeros(n, dtype=bool)
+    used[F.ravel()] = True
+    out = []
+    order = np.argsort(face_comp, kind="stable")
+    bounds = np.flatnonzero(np.diff(face_comp[order])) + 1
+    for fids in np.split(order, bounds):
+        verts = np.unique(F[fids])
+        out.append((verts, fids))
+    return out
 
 
 def _faces_subset(F: np.ndarray, F_original: np.ndarray) -> bool:
