@@ -9,6 +9,16 @@ DEFAULT_BITS = 32
 DEFAULT_PATCH_SIZE = 500
 #: Fraction of each sub-mesh's spectrum (lowest frequencies) that carries the mark.
 DEFAULT_BAND = 0.1
+#: Capacity-aware defaults (small meshes): when neither ``bits`` nor ``band`` is given and
+#: the default band holds fewer than this many slots (band coefficients) per bit, the
+#: band is widened (up to ``MAX_AUTO_BAND``), then the bits are reduced (down to
+#: ``MIN_AUTO_BITS``). Measured in docs/ROBUSTNESS.md, "Small and multi-part meshes".
+MIN_SLOTS_PER_BIT = 8
+#: Widest band the capacity-aware defaults choose; higher coefficients are the first a
+#: smoothing or a simplification removes.
+MAX_AUTO_BAND = 0.2
+#: Fewest bits the capacity-aware defaults reduce a keyed watermark to.
+MIN_AUTO_BITS = 16
 #: The scheme used unless another is asked for; SCHEME_NAMES lists them all, in the
 #: order front ends show them (the default first).
 DEFAULT_SCHEME = "meshmark"

@@ -25,6 +25,9 @@ from .defaults import (
     DEFAULT_SCHEME,
     DEFAULT_STRENGTH,
     DEFAULT_TANGENT,
+    MAX_AUTO_BAND,
+    MIN_AUTO_BITS,
+    MIN_SLOTS_PER_BIT,
 )
 from .errors import KeyMismatchError, ParameterError, PayloadError
 from .key import Key
@@ -137,6 +140,93 @@ def _check_strength(strength: float) -> float:
     return float(strength)
 
 
+@dataclass(frozen=True)
+class Capacity:
+    """What the capacity-aware defaults chose for a mesh (``choose_capacity``).
+
+    slots: band coefficients planned over all sub-meshes at ``band``; bits: payload
+    length k; slots_per_bit = slots / k. band_widened / bits_reduced: whether the
+    defaults (``DEFAULT_BAND``, ``DEFAULT_BITS``) were changed because the default band
+    held fewer than ``MIN_SLOTS_PER_BIT`` slots per bit.
+    """
+
+    band: float
+    bits: int
+    slots: int
+    band_widened: bool = False
+    bits_reduced: bool = False
+
+    @property
+    def slots_per_bit(self) -> float:
+        return self.slots / max(self.bits, 1)
+
+    @property
+    def changed(self) -> bool:
+        return self.band_widened or self.bits_reduced
+
+    def note(self) -> str:
+        """One line for the front ends, e.g. "small mesh: band widened to 0.2 (9.1 slots
+        per bit)"; empty when nothing was changed."""
+        what = []
+        if self.band_widened:
+            what.append(f"band widened to {self.band:.3g}")
+        if self.bits_reduced:
+            what.append(f"bits reduced to {self.bits}")
+        if not what:
+            return ""
+        return f"small mesh: {' / '.join(what)} ({self.slots_per_bit:.1f} slots per bit)"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"band": self.band, "bits": self.bits, "slots": self.slots,
+                "band_widened": self.band_widened, "bits_reduced": self.bits_reduced}
+
+
+# Step of the band search of the capacity-aware defaults.
+_AUTO_BAND_STEP = 0.025
+
+
+def planned_slots(sch: Scheme, sizes: list[int], band: float) -> int | None:
+    """Band coefficients of sub-meshes of ``sizes`` vertices at ``band``, before solving
+    (an upper bound, ``band_size_bound``); None for the full-spectrum baselines."""
+    total = 0
+    for n in sizes:
+        b = band_size_bound(n, sch.band_start, band_count(sch, n, band))
+        if b is None:
+            return None
+        total += b
+    return total
+
+
+def choose_capacity(sch: Scheme, sizes: list[int], k: int, *, band: float | None,
+                    bits: int | None, message: bool) -> Capacity | None:
+    """The band and payload length for sub-meshes of ``sizes`` vertices.
+
+    ``band``/``bits`` None = not asked for: the defaults, changed when the default band
+    holds fewer than ``MIN_SLOTS_PER_BIT`` slots per bit — a mark with two or three slots
+    per bit is embedded but does not survive the standard attacks. The band is widened
+    first (in steps of ``_AUTO_BAND_STEP``, up to ``MAX_AUTO_BAND``), then, for a keyed
+    watermark only, the bits are reduced (not below ``MIN_AUTO_BITS``). A message's
+    length is its code's and never changes; its code already repeats each data bit.
+    An explicit value is never changed. None for the full-spectrum baselines, whose
+    band sizes are known only after solving.
+    """
+    b = DEFAULT_BAND if band is None else float(band)
+    slots = planned_slots(sch, sizes, b)
+    if slots is None:
+        return None
+    widened = reduced = False
+    if band is None:
+        while slots < MIN_SLOTS_PER_BIT * k and b + 1e-12 < MAX_AUTO_BAND:
+            b = min(MAX_AUTO_BAND, round(b + _AUTO_BAND_STEP, 6))
+            slots = planned_slots(sch, sizes, b) or 0
+            widened = True
+    if bits is None and not message and slots < MIN_SLOTS_PER_BIT * k:
+        fewer = max(MIN_AUTO_BITS, min(k, slots // MIN_SLOTS_PER_BIT))
+        reduced = fewer < k
+        k = fewer
+    return Capacity(b, k, slots, widened, reduced)
+
+
 @dataclass
 class PreparedMark:
     """An embedding computed once, applied at any strength (``apply``).
@@ -157,6 +247,7 @@ class PreparedMark:
     used: np.ndarray               # (m,) bool, vertices in a sub-mesh
     diagonal: float                # bounding-box diagonal of the referenced vertices
     key_fields: dict[str, Any]     # every Key field but strength, alpha and created
+    capacity: Capacity | None = None  # what the capacity-aware defaults chose
 
     def apply(self, strength: float) -> tuple[np.ndarray, Key]:
         """``(V_w (m, 3) float64, key)`` at ``strength`` (a fraction of the diagonal)."""
@@ -170,9 +261,9 @@ class PreparedMark:
         return V_w, key
 
 
-def prepare_mark(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BITS,
+def prepare_mark(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int | None = None,
                  message: str | None = None, patch_size: int = DEFAULT_PATCH_SIZE,
-                 band: float = DEFAULT_BAND, scheme: str = DEFAULT_SCHEME,
+                 band: float | None = None, scheme: str = DEFAULT_SCHEME,
                  adaptive: bool | np.ndarray | None = None, tangent: float | None = None,
                  progress: Progress | None = None, jobs: int | None = None) -> PreparedMark:
     """Everything of ``embed`` but the strength: partition, bases, slots, directions.
@@ -180,11 +271,13 @@ def prepare_mark(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEF
     Arguments as for :func:`embed`; the result's ``apply(strength)`` gives what
     ``embed(..., strength=strength)`` gives. Memory: each sub-mesh's basis is dropped
     once its field is added (when the band sizes are known before solving: every scheme
-    but the full-spectrum baselines); the result holds O(m) arrays.
+    but the full-spectrum baselines); the result holds O(m) arrays. ``bits``/``band``
+    None: the capacity-aware defaults (``choose_capacity``); the result's ``capacity``
+    and the key's ``extra["capacity"]`` say what was chosen.
     """
     V, F = validate_mesh(V, F)
     sch = get_scheme(scheme)
-    if not (0.0 < band <= 1.0):
+    if band is not None and not (0.0 < band <= 1.0):
         raise ParameterError(f"band must be a fraction in (0, 1], got {band}")
     if patch_size < 8:
         raise ParameterError(f"patch size must be at least 8 vertices, got {patch_size}")
@@ -196,19 +289,30 @@ def prepare_mark(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEF
         raise ParameterError(f"the {sch.name!r} scheme already moves vertices along x, y and "
                              "z; tangent applies to the 'meshmark' scheme only")
     ecc_info: dict[str, Any] | None = None
+    watermark: np.ndarray | None = None  # a message's code word; keyed bits come later
     if message is not None:
         from .payload import encode_message
 
         watermark, ecc_info = encode_message(message)
-    else:
-        if bits < 2:
-            raise ParameterError(f"bits must be at least 2, got {bits}")
-        watermark = keyed_signs(seed, "watermark", bits)
-    k = len(watermark)
+    elif bits is not None and bits < 2:
+        raise ParameterError(f"bits must be at least 2, got {bits}")
 
     info = MeshInfo(V, F)
     labels = partition_vertices(F, len(V), patch_size=patch_size, seed=seed, V_for_fallback=V,
                                 edges=info.edges)
+    sizes = np.bincount(labels[labels >= 0]).tolist() if (labels >= 0).any() else []
+    k_asked = len(watermark) if watermark is not None else (DEFAULT_BITS if bits is None
+                                                             else int(bits))
+    capacity = choose_capacity(sch, sizes, k_asked, band=band, bits=bits,
+                               message=message is not None)
+    if capacity is not None:
+        band = capacity.band
+        if message is None:
+            bits = capacity.bits
+    band = DEFAULT_BAND if band is None else float(band)
+    if watermark is None:
+        watermark = keyed_signs(seed, "watermark", DEFAULT_BITS if bits is None else bits)
+    k = len(watermark)
     frame = band_stream(V, F, labels, sch, band, info=info)
     P = len(frame.vertices)
     used = info.referenced
@@ -232,7 +336,7 @@ def prepare_mark(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEF
         return PayloadError(
             f"the mesh is too small for a {k}-bit payload: its bands hold only {sum(sizes)} "
             f"coefficients ({int(used.sum())} usable vertices); "
-            "use fewer bits, a larger band or a shorter message"
+            "use fewer bits, a larger band (--band, up to 1) or a shorter message"
         )
 
     field_ = np.zeros(len(V))
@@ -281,14 +385,16 @@ def prepare_mark(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEF
         patch_size=int(patch_size), band=float(band), labels=labels,
         fingerprint=fingerprint(V, F, info=info), band_checksum=frame.checksums, message=message,
         ecc=ecc_info, adaptive=adaptive, tangent=gain, software=f"meshmark {__version__}",
+        extra={} if capacity is None or not capacity.changed
+        else {"capacity": capacity.to_dict()},
     )
     return PreparedMark(V, F, field_, factor, direction, in_patch,
-                        bbox_diagonal(V, used), key_fields)
+                        bbox_diagonal(V, used), key_fields, capacity)
 
 
-def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BITS,
+def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int | None = None,
           message: str | None = None, strength: float = DEFAULT_STRENGTH,
-          patch_size: int = DEFAULT_PATCH_SIZE, band: float = DEFAULT_BAND,
+          patch_size: int = DEFAULT_PATCH_SIZE, band: float | None = None,
           scheme: str = DEFAULT_SCHEME, adaptive: bool | np.ndarray | None = None,
           tangent: float | None = None, progress: Progress | None = None,
           jobs: int | None = None) -> tuple[np.ndarray, Key]:
@@ -300,6 +406,8 @@ def embed(V: np.ndarray, F: np.ndarray, *, seed: int = 0, bits: int = DEFAULT_BI
     bits: watermark length k. message: text payload (protected by an error-correcting
     code; sets k). strength: α as a fraction of the bounding-box diagonal.
     band: fraction of each sub-mesh's spectrum (lowest frequencies) that carries the mark.
+    bits/band None: ``DEFAULT_BITS``/``DEFAULT_BAND``, adapted to a small mesh's
+    capacity (``choose_capacity``; recorded in the key's ``extra["capacity"]``).
     adaptive: True for the paper's adaptive strength (§4.2: per sub-mesh, α lower where
     the nonlinear diffusion measure is high, higher where it is low, at equal total
     distortion; see ``adaptive_factors``), or explicit (P,) multipliers of α.

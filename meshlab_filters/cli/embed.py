@@ -21,8 +21,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=parse_seed, default=None,
                    help="secret seed (default: a fresh random one, stored in the key)")
     payload = p.add_mutually_exclusive_group()
-    payload.add_argument("--bits", type=positive(int), default=defaults.DEFAULT_BITS,
-                         help=f"watermark length k (default {defaults.DEFAULT_BITS})")
+    # Defaults None: the library then adapts them to a small mesh's capacity (and says so).
+    payload.add_argument("--bits", type=positive(int), default=None,
+                         help=f"watermark length k (default {defaults.DEFAULT_BITS}, fewer "
+                              "on a mesh too small for them)")
     payload.add_argument("--message", help="text payload (owner id, …), error-protected")
     level = p.add_mutually_exclusive_group()
     level.add_argument("--strength", type=positive(float), default=None,
@@ -33,9 +35,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                             "diagonal) stays within this budget, e.g. 0.02")
     p.add_argument("--patch-size", type=positive(int), default=defaults.DEFAULT_PATCH_SIZE,
                    help=f"vertices per sub-mesh (default {defaults.DEFAULT_PATCH_SIZE})")
-    p.add_argument("--band", type=positive(float), default=defaults.DEFAULT_BAND,
+    p.add_argument("--band", type=positive(float), default=None,
                    help=f"low-frequency fraction of each spectrum that carries the mark "
-                        f"(default {defaults.DEFAULT_BAND})")
+                        f"(default {defaults.DEFAULT_BAND}, widened up to "
+                        f"{defaults.MAX_AUTO_BAND} on a small mesh)")
     p.add_argument("--scheme", choices=defaults.SCHEME_NAMES, default=defaults.DEFAULT_SCHEME,
                    help="watermarking scheme")
     p.add_argument("--adaptive", action="store_true",
@@ -61,6 +64,7 @@ def cmd_embed(args: argparse.Namespace) -> int:
     from meshlab_filters.io import PYMESHLAB, load_mesh
     from meshmark import formats
     from meshmark.usecases import Output, embed_and_save
+    from meshmark.watermark import Capacity
 
     out, key_path, src = Path(args.output), Path(args.key), Path(args.original)
     for target in (out, key_path):  # before reading the mesh
@@ -89,9 +93,12 @@ def cmd_embed(args: argparse.Namespace) -> int:
         band=args.band, scheme=args.scheme, adaptive=args.adaptive or None,
         tangent=args.tangent, jobs=args.jobs)
     key, achieved, entry = outcome.key, outcome.distortion, outcome.after
+    capacity = key.extra.get("capacity")
+    note = Capacity(**capacity).note() if capacity else ""
     summary = {"output": str(out), "key": str(key_path), "scheme": key.scheme,
-               "bits": key.bits, "strength": key.strength, "alpha": key.alpha,
-               "patches": key.n_patches, "mrms": achieved, "registered": entry}
+               "bits": key.bits, "band": key.band, "strength": key.strength,
+               "alpha": key.alpha, "patches": key.n_patches, "mrms": achieved,
+               "registered": entry, "capacity": capacity, "note": note or None}
     if args.json:
         print(json.dumps(summary))
     elif not args.quiet:
@@ -99,6 +106,8 @@ def cmd_embed(args: argparse.Namespace) -> int:
         print(f"watermarked {src} -> {out} ({key.bits} bits, scheme {key.scheme}, "
               f"{key.n_patches} sub-meshes, strength {key.strength:.3g}{extra}); "
               f"key: {key_path} — keep it and the original safe")
+        if note:
+            print(note)
         if entry is not None:
             print(f"registered as {entry.get('id')}")
     return 0

@@ -1,0 +1,139 @@
+"""Small and multi-part meshes (issue 11 part 4): verdicts under the standard attacks.
+
+    python benchmarks/small_meshes.py table [--models block,cow,multipart] [--seeds 1]
+    python benchmarks/small_meshes.py sweep [--models block,cow] [--seeds 1,2]
+        [--configs 0.1:32,0.1:16,...]
+
+``table``: each model marked with the library defaults (``bits``/``band`` left to the
+capacity-aware choice) at the strength whose MRMS is ``--budget`` % of the bounding-box
+diagonal, then every SPEC §4 standard attack at its levels (simplification 10–70 %),
+verified: verdict (calibrated), statistic T, bit correlation, alignment method.
+``sweep``: explicit band:bits configurations (slots per bit from the planned band sizes)
+under the hardest of those attacks, to choose ``MIN_SLOTS_PER_BIT``.
+``multipart`` is ``meshmark.evaluation.synthetic.multipart_mesh()`` (50 parts, radii
+1e-3…1). Real meshes come from the shared folder (never copied). Prints markdown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import meshmark
+from meshlab_filters.attacks import run_attack
+from meshlab_filters.budget import mrms_budget
+from meshmark.evaluation.synthetic import multipart_mesh
+from meshmark.formats import load_mesh
+from meshmark.schemes import get_scheme
+from meshmark.watermark import prepare_mark
+
+MESHES_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
+FILES = {"block": "block.off", "cow": "cow.obj", "fandisk": "fandisk.obj",
+         "beetle": "beetle.obj"}
+STANDARD: list[tuple[str, Any]] = (
+    [("noise", a) for a in (0.05, 0.1, 0.3, 0.5)]
+    + [("smoothing", n) for n in (5, 10, 30, 50)]
+    + [("quantization", r) for r in (11, 10, 9, 8, 7)]
+    + [("similarity", None)]
+    + [("cropping", c) for c in (10, 30, 50)]
+    + [("reordering", None)]
+    + [("simplification", s) for s in (10, 30, 50, 70)]
+)
+HARD: list[tuple[str, Any]] = [("noise", 0.5), ("smoothing", 50), ("quantization", 7),
+                               ("cropping", 50), ("simplification", 50),
+                               ("simplification", 70)]
+
+
+def load(model: str) -> tuple[np.ndarray, np.ndarray]:
+    """(V (m, 3), F (t, 3)) of a shared mesh by stem, or the synthetic multi-part one."""
+    if model == "multipart":
+        return multipart_mesh()
+    m = load_mesh(MESHES_DIR / FILES.get(model, model))
+    return m.V, m.F
+
+
+def marked(V: np.ndarray, F: np.ndarray, budget: float, seed: int,
+           **options: Any) -> tuple[np.ndarray, meshmark.Key, float, Any]:
+    """(V_w, key, achieved MRMS %, capacity) at the strongest strength within budget."""
+    prepared = prepare_mark(V, F, seed=seed, **options)
+    s, achieved = mrms_budget(budget)(prepared)
+    V_w, key = prepared.apply(s)
+    # getattr: the same script measures the core before the capacity-aware defaults
+    return V_w, key, achieved, getattr(prepared, "capacity", None)
+
+
+def read(V: np.ndarray, F: np.ndarray, V_w: np.ndarray, key: meshmark.Key, attack: str,
+         level: Any, seed: int) -> dict[str, Any]:
+    Va, Fa = run_attack(attack, V_w, F, level, seed)
+    t = time.perf_counter()
+    r = meshmark.verify(V, F, Va, Fa, key)
+    return {"present": r.present, "T": r.statistic, "corr": r.correlation,
+            "method": r.registration.get("method", "same faces"),
+            "missing": r.missing_fraction, "s": time.perf_counter() - t}
+
+
+def table(args: argparse.Namespace) -> None:
+    print("| model | attack | level | seed | present | T | correlation | alignment | missing |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for model in args.models:
+        V, F = load(model)
+        for seed in args.seeds:
+            V_w, key, mrms, cap = marked(V, F, args.budget, seed)
+            note = cap.note() if cap is not None else ""
+            print(f"| {model} ({len(V)} v) | marked: {key.bits} bits, band {key.band:.3g}, "
+                  f"MRMS {mrms:.4f} % {note} | | {seed} | | | | | |", flush=True)
+            for attack, level in STANDARD:
+                x = read(V, F, V_w, key, attack, level, seed)
+                print(f"| {model} | {attack} | {'' if level is None else level} | {seed} | "
+                      f"{'yes' if x['present'] else '**no**'} | {x['T']:.2f} | "
+                      f"{x['corr']:.3f} | {x['method']} | {x['missing']:.3f} |", flush=True)
+
+
+def sweep(args: argparse.Namespace) -> None:
+    from meshmark.watermark import planned_slots
+
+    sch = get_scheme("meshmark")
+    print("| model | band | bits | slots/bit | seed | " + " | ".join(
+        f"{a} {'' if lv is None else lv}" for a, lv in HARD) + " |")
+    print("|---|---|---|---|---|" + "---|" * len(HARD))
+    for model in args.models:
+        V, F = load(model)
+        for band, bits in args.configs:
+            for seed in args.seeds:
+                V_w, key, _, _ = marked(V, F, args.budget, seed, band=band, bits=bits)
+                sizes = np.bincount(key.labels[key.labels >= 0]).tolist()
+                spb = (planned_slots(sch, sizes, band) or 0) / bits
+                cells = []
+                for attack, level in HARD:
+                    x = read(V, F, V_w, key, attack, level, seed)
+                    cells.append(f"{'+' if x['present'] else '-'} {x['T']:.1f} / "
+                                 f"{x['corr']:.2f}")
+                print(f"| {model} | {band} | {bits} | {spb:.1f} | {seed} | "
+                      + " | ".join(cells) + " |", flush=True)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("mode", choices=["table", "sweep"])
+    p.add_argument("--models", type=lambda s: s.split(","), default=None)
+    p.add_argument("--seeds", type=lambda s: [int(x) for x in s.split(",")], default=[1])
+    p.add_argument("--budget", type=float, default=0.02, help="MRMS, %% of the diagonal")
+    p.add_argument("--configs", default="0.05:32,0.1:64,0.1:32,0.15:32,0.1:16,0.2:32",
+                   type=lambda s: [(float(a), int(b)) for a, b in
+                                   (x.split(":") for x in s.split(","))])
+    p.add_argument("--meshes", type=Path, default=None, help="shared mesh folder")
+    args = p.parse_args(argv)
+    if args.meshes is not None:
+        global MESHES_DIR
+        MESHES_DIR = args.meshes
+    if args.models is None:
+        args.models = ["block", "cow", "multipart"] if args.mode == "table" else ["block", "cow"]
+    (table if args.mode == "table" else sweep)(args)
+
+
+if __name__ == "__main__":
+    main()
