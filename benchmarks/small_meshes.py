@@ -3,6 +3,7 @@
     python benchmarks/small_meshes.py table [--models block,cow,multipart] [--seeds 1]
     python benchmarks/small_meshes.py sweep [--models block,cow] [--seeds 1,2]
         [--configs 0.1:32,0.1:16,...]
+    python benchmarks/small_meshes.py compare BEFORE.md AFTER.md
 
 ``table``: each model marked with the library defaults (``bits``/``band`` left to the
 capacity-aware choice) at the strength whose MRMS is ``--budget`` % of the bounding-box
@@ -10,6 +11,8 @@ diagonal, then every SPEC §4 standard attack at its levels (simplification 10�
 verified: verdict (calibrated), statistic T, bit correlation, alignment method.
 ``sweep``: explicit band:bits configurations (slots per bit from the planned band sizes)
 under the hardest of those attacks, to choose ``MIN_SLOTS_PER_BIT``.
+``compare``: two ``table`` outputs (e.g. of the core before and after a change) side by
+side, per (model, attack, level, seed).
 ``multipart`` is ``meshmark.evaluation.synthetic.multipart_mesh()`` (50 parts, radii
 1e-3…1). Real meshes come from the shared folder (never copied). Prints markdown.
 """
@@ -116,9 +119,42 @@ def sweep(args: argparse.Namespace) -> None:
                       + " | ".join(cells) + " |", flush=True)
 
 
+def _rows(path: Path) -> dict[tuple[str, ...], list[str]]:
+    out = {}
+    for line in path.read_text(encoding="utf-8").splitlines():
+        c = [x.strip() for x in line.strip().strip("|").split("|")]
+        if len(c) == 9 and c[1] not in ("attack", "---"):
+            out[tuple(c[:4])] = c[4:]
+    return out
+
+
+def compare(before: Path, after: Path) -> None:
+    b, a = _rows(before), _rows(after)
+    print("| model | attack | level | seed | before: present, T, corr, alignment "
+          "| after: present, T, corr, alignment |")
+    print("|---|---|---|---|---|---|")
+    for k in a:
+        if k in b and b[k][0]:
+            x, y = b[k], a[k]
+            print(f"| {' | '.join(k)} | {x[0]}, {x[1]}, {x[2]}, {x[3]} "
+                  f"| {y[0]}, {y[1]}, {y[2]}, {y[3]} |")
+        elif not a[k][0]:  # the "marked:" line of a model
+            print(f"| {k[0]} | {k[1]} (before: {b.get(k, [''])[0] or b_marked(b, k)}) "
+                  f"| | {k[3]} | | |")
+
+
+def b_marked(b: dict[tuple[str, ...], list[str]], k: tuple[str, ...]) -> str:
+    """The before run's "marked: …" line of the same model (its text differs)."""
+    for key in b:
+        if key[0].split(" ")[0] == k[0].split(" ")[0] and key[1].startswith("marked"):
+            return key[1]
+    return "–"
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("mode", choices=["table", "sweep"])
+    p.add_argument("mode", choices=["table", "sweep", "compare"])
+    p.add_argument("files", nargs="*", type=Path, help="compare: BEFORE.md AFTER.md")
     p.add_argument("--models", type=lambda s: s.split(","), default=None)
     p.add_argument("--seeds", type=lambda s: [int(x) for x in s.split(",")], default=[1])
     p.add_argument("--budget", type=float, default=0.02, help="MRMS, %% of the diagonal")
@@ -132,7 +168,10 @@ def main(argv: list[str] | None = None) -> None:
         MESHES_DIR = args.meshes
     if args.models is None:
         args.models = ["block", "cow", "multipart"] if args.mode == "table" else ["block", "cow"]
-    (table if args.mode == "table" else sweep)(args)
+    if args.mode == "compare":
+        compare(*args.files)
+    else:
+        (table if args.mode == "table" else sweep)(args)
 
 
 if __name__ == "__main__":

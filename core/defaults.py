@@ -13,7 +13,7 @@ DEFAULT_BAND = 0.1
 #: the default band holds fewer than this many slots (band coefficients) per bit, the
 #: band is widened (up to ``MAX_AUTO_BAND``), then the bits are reduced (down to
 #: ``MIN_AUTO_BITS``). Measured in docs/ROBUSTNESS.md, "Small and multi-part meshes".
-MIN_SLOTS_PER_BIT = 8
+MIN_SLOTS_PER_BIT = 13
 #: Widest band the capacity-aware defaults choose; higher coefficients are the first a
 #: smoothing or a simplification removes.
 MAX_AUTO_BAND = 0.2

@@ -23,9 +23,9 @@ SCH = get_scheme("meshmark")
 
 
 def test_choice_rule_on_patch_sizes():
-    big = [500] * 8                      # 400 slots at 0.1: enough for 32 bits
+    big = [500] * 12                     # 600 slots at 0.1: enough for 32 bits
     assert choose_capacity(SCH, big, DEFAULT_BITS, band=None, bits=None,
-                           message=False) == Capacity(DEFAULT_BAND, DEFAULT_BITS, 400)
+                           message=False) == Capacity(DEFAULT_BAND, DEFAULT_BITS, 600)
     small = [450, 450]                   # 90 slots at 0.1
     c = choose_capacity(SCH, small, DEFAULT_BITS, band=None, bits=None, message=False)
     assert c.band_widened and c.band == pytest.approx(MAX_AUTO_BAND)
@@ -60,7 +60,7 @@ def test_small_mesh_defaults_recorded_in_key():
 
 
 def test_large_enough_mesh_keeps_defaults():
-    V, F = grid_mesh(60)                 # 3,600 vertices
+    V, F = grid_mesh(75)                 # 5,625 vertices
     prepared = prepare_mark(V, F, seed=1)
     assert prepared.capacity is not None and not prepared.capacity.changed
     _, key = prepared.apply(0.001)
