@@ -36,10 +36,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=parse_seed, default=None,
                    help="secret seed (default: a fresh random one, stored in the key)")
     payload = p.add_mutually_exclusive_group()
-    payload.add_argument("--bits", type=checked(params.check_bits),
-                         default=defaults.DEFAULT_BITS,
+    # Defaults None: the library then adapts them to a small mesh's capacity (and says so).
+    payload.add_argument("--bits", type=checked(params.check_bits), default=None,
                          help=f"watermark length k, {defaults.BITS_RANGE[0]}.."
-                              f"{defaults.BITS_RANGE[1]} (default {defaults.DEFAULT_BITS})")
+                              f"{defaults.BITS_RANGE[1]} (default {defaults.DEFAULT_BITS}, "
+                              "fewer on a mesh too small for them)")
     payload.add_argument("--message", type=checked(params.check_message),
                          help="text payload (owner id, …), error-protected, at most "
                               "255 bytes of UTF-8")
@@ -57,9 +58,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"vertices per sub-mesh, {defaults.PATCH_SIZE_RANGE[0]}.."
                         f"{defaults.PATCH_SIZE_RANGE[1]} "
                         f"(default {defaults.DEFAULT_PATCH_SIZE})")
-    p.add_argument("--band", type=checked(params.check_band), default=defaults.DEFAULT_BAND,
+    p.add_argument("--band", type=checked(params.check_band), default=None,
                    help=f"low-frequency fraction of each spectrum that carries the mark "
-                        f"(default {defaults.DEFAULT_BAND})")
+                        f"(default {defaults.DEFAULT_BAND}, widened up to "
+                        f"{defaults.MAX_AUTO_BAND} on a small mesh)")
     p.add_argument("--scheme", choices=defaults.SCHEME_NAMES, default=defaults.DEFAULT_SCHEME,
                    help="watermarking scheme")
     p.add_argument("--adaptive", action="store_true",
@@ -124,6 +126,7 @@ def _embed_mesh(args: argparse.Namespace, src: Path, out: Path, key_path: Path) 
     from meshmark import formats
     from meshmark.report import embed_distortion
     from meshmark.usecases import Output, embed_and_save
+    from meshmark.watermark import Capacity
 
     mesh = load_mesh(src)
     budget = None
@@ -157,10 +160,13 @@ def _embed_mesh(args: argparse.Namespace, src: Path, out: Path, key_path: Path) 
     key, achieved, entry = outcome.key, outcome.distortion, outcome.after
     # measured only when shown: it costs about as much as the embedding itself
     distortion = embed_distortion(mesh.V, outcome.V_w, mesh.F) if _shown(args) else None
+    capacity = key.extra.get("capacity")
+    note = Capacity(**capacity).note() if capacity else ""
     summary = {"output": str(out), "key": str(key_path), "scheme": key.scheme,
-               "bits": key.bits, "strength": key.strength, "alpha": key.alpha,
-               "patches": key.n_patches, "mrms": achieved, "distortion": distortion,
-               "preview": args.preview, "registered": entry}
+               "bits": key.bits, "band": key.band, "strength": key.strength,
+               "alpha": key.alpha, "patches": key.n_patches, "mrms": achieved,
+               "distortion": distortion, "preview": args.preview, "registered": entry,
+               "capacity": capacity, "note": note or None}
     if args.json:
         print(json.dumps(summary, allow_nan=False))
     elif not args.quiet:
@@ -170,6 +176,8 @@ def _embed_mesh(args: argparse.Namespace, src: Path, out: Path, key_path: Path) 
               f"{key.n_patches} sub-meshes, strength {key.strength:.3g}{budget_words}; "
               f"{_distortion_words(distortion)}); "
               f"key: {key_path} — keep it and the original safe")
+        if note:
+            print(note)
         if args.preview:
             print(f"preview: {args.preview}")
         if entry is not None:
