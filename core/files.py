@@ -28,6 +28,7 @@ and is cleaned by the next run that checks the same target (``check_target``):
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -188,6 +189,15 @@ def _commit(tmp: Path, path: Path, force: bool) -> None:
         _fsync(path.parent if str(path.parent) else Path("."))
     except OSError:
         pass
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file's bytes, read in 1 MiB blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 class FileSet:

@@ -16,7 +16,6 @@ from .store import (
     blob_to_descriptor,
     default_registry_dir,
     descriptor_to_blob,
-    file_sha256,
 )
 
 __all__ = [
@@ -29,5 +28,4 @@ __all__ = [
     "blob_to_descriptor",
     "default_registry_dir",
     "descriptor_to_blob",
-    "file_sha256",
 ]

@@ -156,15 +156,6 @@ def default_registry_dir() -> Path:
     return base / "meshmark" / "registry"
 
 
-def file_sha256(path: str | os.PathLike) -> str:
-    """Hex SHA-256 of a file's bytes, read in 1 MiB blocks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def descriptor_to_blob(descriptor: np.ndarray) -> bytes:
     """(D,) float descriptor -> little-endian float32 bytes (4·D bytes)."""
     return np.ascontiguousarray(descriptor, dtype="<f4").tobytes()

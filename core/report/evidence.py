@@ -9,25 +9,15 @@ bits. ``explain`` turns a result into the sentences a non-expert reads;
 
 from __future__ import annotations
 
-import hashlib
 import math
-import os
 from typing import Any
 
 import numpy as np
 
+from ..files import file_sha256
 from ..mesh import bbox_diagonal, referenced_mask
 
 __all__ = ["explain", "file_sha256", "fmt", "key_parameters", "soft_readings"]
-
-def file_sha256(path: str | os.PathLike) -> str:
-    """Hex SHA-256 of a file's bytes (read in 1 MiB blocks)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
 
 def _rotation_angle(R: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))

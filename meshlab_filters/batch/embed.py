@@ -94,7 +94,7 @@ class EmbedBatch:
         wrote (unless ``force``), or when a completed item was embedded with other
         options (unless ``force``).
         """
-        from meshmark.registry import file_sha256
+        from meshmark.files import file_sha256
 
         check_names(self.items)
         done, begun = Journal(self.out / JOURNAL_NAME).read()
@@ -134,7 +134,7 @@ class EmbedBatch:
 
     @staticmethod
     def _intact(rec: dict[str, Any], mesh_p: Path, key_p: Path) -> bool:
-        from meshmark.registry import file_sha256
+        from meshmark.files import file_sha256
 
         try:
             return (mesh_p.is_file() and key_p.is_file()
@@ -215,7 +215,7 @@ class EmbedBatch:
     def _cleanup(self, it: Source, reg: Any) -> None:
         """Remove what an interrupted run may have left for this item: temporary files of
         its outputs, and its unfinished key (with the registry entry made from it)."""
-        from meshmark.registry import file_sha256
+        from meshmark.files import file_sha256
 
         mesh_p, key_p = self._paths(it)
         for p in (mesh_p, key_p):
