@@ -330,7 +330,7 @@ def test_panels_draw_without_error_in_every_state(tmp_path: Path) -> None:
     ("no_key_path", "key file path"),
     ("verify_missing_key", "Key file not found"),
     ("verify_corrupt_key", "not valid JSON"),
-    ("verify_missing_original_file", "not found"),
+    ("verify_missing_original_file", "does not exist"),
     ("verify_wrong_original", "wrong original"),
     ("key_exists_again", "already exists"),
 ])

@@ -194,11 +194,12 @@ def test_embed_watermark_all_layers_one_key_each_all_or_nothing(tmp_path: Path) 
     with pytest.raises(MeshmarkError, match="exists"):
         embed_watermark_all_layers(ms, key_dir=tmp_path, seed=3, **fast)
     assert ms.mesh_number() == 2 and not (tmp_path / "dome.key.json").exists()
-    # the second layer (400 vertices) is too small for 60 bits, the first (900) is not:
+    # the second layer (400 vertices) is too small for 60 bits at band 0.1 (an explicit
+    # band is never widened), the first (900) is not:
     # it fails after the first is marked, and still nothing is written or added
     with pytest.raises(PayloadError):
         embed_watermark_all_layers(ms, key_dir=tmp_path, seed=3, force=True,
-                                   patch_size=100, bits=60)
+                                   patch_size=100, bits=60, band=0.1)
     assert ms.mesh_number() == 2 and not (tmp_path / "dome.key.json").exists()
     assert (tmp_path / "wave.key.json").read_text() == "{}"
 

@@ -118,7 +118,8 @@ def test_calibration_on_2000_negative_reads_of_a_small_mesh():
 @pytest.fixture(scope="module")
 def grid_marked():
     V, F = grid_mesh(30, seed=3)
-    V_w, key = meshmark.embed(V, F, seed=4, patch_size=200)
+    # 32 bits at band 0.1 explicitly: the capacity-aware defaults would widen the band
+    V_w, key = meshmark.embed(V, F, seed=4, patch_size=200, bits=32, band=0.1)
     return V, F, V_w, key
 
 
