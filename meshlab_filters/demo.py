@@ -70,7 +70,7 @@ def run_demo(out: str | None = None, seed: int = 2009) -> int:
             label = name if level is None else f"{name} {level}"
             rows.append((label, Va, Fa, True))
 
-    header = (f"{'case':<28} {'corr':>7} {'verdict':>8} {'errors':>7} {'P(false +)':>11} "
+    header = (f"{'case':<28} {'corr':>7} {'verdict':>8} {'errors':>7} {'P(false alarm)':>14} "
               f"{'D':>10} {'G':>10}")
     print(header)
     print("-" * len(header))
@@ -83,8 +83,27 @@ def run_demo(out: str | None = None, seed: int = 2009) -> int:
         verdict = "present" if r.present else "absent"
         wrong += r.present != expected
         print(f"{label:<28} {r.correlation:7.3f} {verdict:>8} {r.bit_errors:>4}/{r.bits:<2} "
-              f"{r.false_positive_probability:11.2e} {d} {g}")
+              f"{_probability(r):>14} {d} {g}")
+        if r.present != expected:
+            print(f"{'':<28} ^ not the expected verdict: {_why(r, expected)}")
     print(f"{len(rows) - wrong}/{len(rows)} verdicts as expected "
           "(present for the watermarked copies, absent for the others); "
           "docs/ROBUSTNESS.md has the full table on the shared models")
     return 0
+
+
+def _probability(r) -> str:
+    """The verdict's false-alarm probability; below float range, from its log10."""
+    p = r.false_alarm_probability
+    return f"{p:.2e}" if p > 0 else f"1e{r.log10_false_alarm:.0f}"
+
+
+def _why(r, expected: bool) -> str:
+    """A sentence on a verdict that is not the expected one."""
+    if expected:
+        return (f"the attack destroyed too much of the mark for this 2,904-vertex model "
+                f"(statistic {r.statistic:.2f}; present needs a false-alarm probability "
+                f"≤ {r.max_false_positive:g}); docs/ROBUSTNESS.md lists the known "
+                "shortfalls")
+    return (f"an unmarked copy read present (probability {_probability(r)}): this should "
+            "not happen — please report it")
