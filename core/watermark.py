@@ -225,8 +225,9 @@ def choose_capacity(sch: Scheme, sizes: list[int], k: int, *, band: float | None
     holds fewer than ``MIN_SLOTS_PER_BIT`` slots per bit — a mark with two or three slots
     per bit is embedded but does not survive the standard attacks. The band is widened
     first (in steps of ``_AUTO_BAND_STEP``, up to ``MAX_AUTO_BAND``), then, for a keyed
-    watermark only, the bits are reduced (not below ``MIN_AUTO_BITS``). A message's
-    length is its code's and never changes; its code already repeats each data bit.
+    watermark of a spread scheme only, the bits are reduced (not below
+    ``MIN_AUTO_BITS``). A message's length is its code's and never changes; its code
+    already repeats each data bit.
     An explicit value is never changed. None for the full-spectrum baselines, whose
     band sizes are known only after solving.
     """
@@ -240,7 +241,10 @@ def choose_capacity(sch: Scheme, sizes: list[int], k: int, *, band: float | None
             b = min(MAX_AUTO_BAND, round(b + _AUTO_BAND_STEP, 6))
             slots = planned_slots(sch, sizes, b) or 0
             widened = True
-    if bits is None and not message and slots < MIN_SLOTS_PER_BIT * k:
+    # Fewer bits cost nothing only where every slot carries its own keyed chip (the
+    # calibrated verdict counts slots); without chips (``paper``) the key's independent
+    # signs are the bits themselves and fewer bits cap the statistic (T ≤ √k).
+    if bits is None and not message and sch.spread and slots < MIN_SLOTS_PER_BIT * k:
         fewer = max(MIN_AUTO_BITS, min(k, slots // MIN_SLOTS_PER_BIT))
         reduced = fewer < k
         k = fewer

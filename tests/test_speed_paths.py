@@ -71,10 +71,13 @@ def test_jobs_one_and_two_give_bitwise_the_same_key_and_mesh(bumpy, scheme):
 
 def test_streamed_embed_equals_the_held_bases_path(bumpy, monkeypatch):
     V, F = bumpy
-    V_s, key_s = meshmark.embed(V, F, seed=2, patch_size=100, jobs=2)
+    # explicit bits and band: the capacity-aware defaults plan with the same size bounds
+    # this test takes away from the second embed
+    kw = dict(seed=2, patch_size=100, bits=32, band=0.1, jobs=2)
+    V_s, key_s = meshmark.embed(V, F, **kw)
     # no size known before solving: embed holds every basis, as before issue 13
     monkeypatch.setattr(watermark, "band_size_bound", lambda n, start, count: None)
-    V_h, key_h = meshmark.embed(V, F, seed=2, patch_size=100, jobs=2)
+    V_h, key_h = meshmark.embed(V, F, **kw)
     assert np.array_equal(V_s, V_h)
     assert np.array_equal(key_s.band_checksum, key_h.band_checksum)
 
