@@ -8,6 +8,7 @@ correlation, bit errors and 499-mark response beside it.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,8 +30,9 @@ from .mesh import (
     validate_mesh,
 )
 from .params import check_max_false_positive, check_threshold
-from .schemes import get_scheme, slot_layout
-from .watermark import Progress, check_original, spectral_frame
+from .schemes import Scheme, get_scheme, slot_layout
+from .spectral import BandBasis, band_checksum
+from .watermark import Progress, SpectralFrame, band_stream, check_original, spectral_frame
 
 
 @dataclass
@@ -99,7 +101,8 @@ class VerifyResult:
 def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray,
            F_suspect: np.ndarray, key: Key, *, threshold: float | None = None,
            max_false_positive: float = DEFAULT_MAX_FALSE_POSITIVE,
-           progress: Progress | None = None, jobs: int | None = None) -> VerifyResult:
+           progress: Progress | None = None, jobs: int | None = None,
+           bases: Sequence[BandBasis] | None = None) -> VerifyResult:
     """Is the key's watermark in the suspect mesh? (private: needs the original).
 
     The suspect may have any connectivity, pose and scale: it is registered onto the
@@ -110,6 +113,8 @@ def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray
     jobs: threads for the original's eigen-solves (None = all cores; same result for
     every value). Verify holds every band basis (about 8·band·patch_size bytes per
     vertex): the extraction reads each one more than once.
+    bases: the original's band bases from an earlier solve (``meshmark.bases_cache``),
+    used when they fit the key (same verdict, bit for bit), else solved afresh.
     """
     max_fp = check_max_false_positive(max_false_positive)
     if threshold is not None:
@@ -119,14 +124,8 @@ def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray
     info = MeshInfo(V0, F0)  # the original's edges, normals, ... computed once
     check_original(V0, F0, key, info=info)
     sch = get_scheme(key.scheme)
-    frame = spectral_frame(V0, F0, key.labels, sch, key.band, progress, jobs=jobs, info=info)
-    bad = np.flatnonzero(np.abs(frame.checksums - key.band_checksum) > 1e-6)
-    if len(bad):
-        raise KeyMismatchError(
-            f"the spectral basis of {len(bad)} of {len(frame.bases)} sub-meshes differs from "
-            f"the key's (first: sub-mesh {int(bad[0])}): wrong original, or a numerical "
-            "library that disagrees with the one used at embedding"
-        )
+    frame = original_frame(V0, F0, key, sch, info=info, bases=bases, jobs=jobs,
+                           progress=progress)
     V_hat, missing, reg_info = align_suspect(V0, F0, V_suspect=Vs, F_suspect=Fs, info=info)
     # normal-ray remeshing places vertices on the original's normal lines: nothing
     # tangential survives it, so the tangential channel is read only with a correspondence
@@ -170,6 +169,38 @@ def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray
         false_alarm_probability=p_fa, log10_false_alarm=log10_fa, decision_rule=rule,
         message_crc_ok=crc_ok, max_false_positive=max_fp, sign_units=int(len(signs)),
     )
+
+
+def original_frame(V0: np.ndarray, F0: np.ndarray, key: Key, sch: Scheme, *,
+                   info: MeshInfo, bases: Sequence[BandBasis] | None = None,
+                   jobs: int | None = None, progress: Progress | None = None
+                   ) -> SpectralFrame:
+    """The original's frame with every band basis, checked against the key's checksums.
+
+    bases: cached bases; taken when there is one per sub-mesh, of its size, and every
+    band checksum recomputed from them and V0 equals the key's — then no eigen-solve
+    runs. Otherwise (no cache, or a stale or damaged one) the bases are solved. Raises
+    KeyMismatchError when the solved bases disagree with the key.
+    """
+    if bases is not None:
+        frame = band_stream(V0, F0, key.labels, sch, key.band, info=info)
+        if len(bases) == len(frame.vertices) and all(
+                b.B.ndim == 2 and b.B.shape[0] == len(v)
+                for b, v in zip(bases, frame.vertices, strict=True)):
+            frame.checksums = np.array([band_checksum(b, V0[v]) for b, v
+                                        in zip(bases, frame.vertices, strict=True)])
+            if not (np.abs(frame.checksums - key.band_checksum) > 1e-6).any():
+                frame.bases, frame.edges = list(bases), []
+                return frame
+    frame = spectral_frame(V0, F0, key.labels, sch, key.band, progress, jobs=jobs, info=info)
+    bad = np.flatnonzero(np.abs(frame.checksums - key.band_checksum) > 1e-6)
+    if len(bad):
+        raise KeyMismatchError(
+            f"the spectral basis of {len(bad)} of {len(frame.bases)} sub-meshes differs from "
+            f"the key's (first: sub-mesh {int(bad[0])}): wrong original, or a numerical "
+            "library that disagrees with the one used at embedding"
+        )
+    return frame
 
 
 def align_suspect(V0: np.ndarray, F0: np.ndarray, *, V_suspect: np.ndarray,

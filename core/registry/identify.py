@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from ..bases_cache import read_bases
 from ..errors import MeshmarkError
 from ..key import Key
 from .descriptors import (
@@ -257,17 +258,27 @@ def candidates(V_s: np.ndarray, F_s: np.ndarray, reg: Registry, *, load: MeshLoa
     return rerank(V_s, F_s, matches, load=load), len(ids)
 
 
+def _cached_bases(reg: Any, match: Match) -> list | None:
+    """The entry's cached band bases, or None (none stored, or a registry view without)."""
+    if not hasattr(reg, "bases_path"):  # e.g. a batch worker's shipped candidates
+        return None
+    path, key_sha = reg.bases_path(match.entry.id)
+    return read_bases(path, key_digest=key_sha)
+
+
 def verify_candidates(V_s: np.ndarray, F_s: np.ndarray, reg: Registry, *, load: MeshLoader,
                       verify: Callable[..., Any], max_candidates: int = MAX_CANDIDATES
                       ) -> Outcome:
     """Verify the suspect (V_s (n,3), F_s (u,3)) against its :func:`candidates`, in order.
 
-    ``verify(V_original, F_original, V_suspect, F_suspect, key)`` is ``meshmark.verify``
-    with the caller's options bound. Stops at the first candidate that reads present, or
-    after ``max_candidates`` (>= 1) attempts. A candidate whose key does not fit (e.g. a
-    mismatch error) or whose stored original is missing is recorded in the attempts and
-    skipped. Raises :class:`~meshmark.errors.MeshmarkError` when candidates were tried
-    and not one of them could be verified (an "absent" would then be a guess).
+    ``verify(V_original, F_original, V_suspect, F_suspect, key, bases=...)`` is
+    ``meshmark.verify`` with the caller's options bound; ``bases`` is the entry's cached
+    band bases when the registry has them (``Registry.bases_path``), else None. Stops at
+    the first candidate that reads present, or after ``max_candidates`` (>= 1) attempts.
+    A candidate whose key does not fit (e.g. a mismatch error) or whose stored original
+    is missing is recorded in the attempts and skipped. Raises
+    :class:`~meshmark.errors.MeshmarkError` when candidates were tried and not one of
+    them could be verified (an "absent" would then be a guess).
     """
     if max_candidates < 1:
         raise ValueError("max_candidates must be at least 1")
@@ -282,7 +293,7 @@ def verify_candidates(V_s: np.ndarray, F_s: np.ndarray, reg: Registry, *, load: 
                 if not path.is_file():
                     raise MeshmarkError(f"stored original is missing: {path}")
                 originals[path] = load(path)
-            result = verify(*originals[path], V_s, F_s, key)
+            result = verify(*originals[path], V_s, F_s, key, bases=_cached_bases(reg, match))
         except MeshmarkError as exc:
             attempts.append(Attempt(match, None, str(exc)))
             continue

@@ -9,6 +9,11 @@ Layout of a registry directory::
 
     <dir>/registry.sqlite3         the database (WAL mode)
     <dir>/objects/<sha256>.<ext>   the original files, content-addressed (byte copies)
+    <dir>/bases/<sha256>-<key sha256>.npz
+                                   the original's band bases for that key, written at
+                                   registration so that verify skips its eigen-solves
+                                   (:mod:`meshmark.bases_cache`; a cache only: it may
+                                   be missing or deleted at any time)
 
 Concurrency and crash safety:
 
@@ -47,11 +52,13 @@ import sqlite3
 import sys
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ..files import FileSet
 from .database import (
     MODES,
     RegistryError,
@@ -64,6 +71,7 @@ from .database import (
 
 DB_NAME = "registry.sqlite3"
 OBJECTS = "objects"
+BASES = "bases"
 SQLITE_MAX_INT = 2**63 - 1
 
 # A content address: a file's SHA-256, or "none-<token>" for descriptor-only rows. Checked
@@ -397,6 +405,35 @@ class Registry:
             raise RegistryError(f"no registry entry with id {entry_id}")
         return self._entry(rows[0])
 
+    def bases_path(self, entry_id: int) -> tuple[Path, str]:
+        """(path of the entry's cached band bases, its key's SHA-256); the file may not exist.
+
+        Named by the original's and the key's SHA-256 (unique per entry), in ``bases/``.
+        """
+        sha, key_sha = self._column(entry_id, "sha256"), self._column(entry_id, "key_sha256")
+        for column, value in (("sha256", sha), ("key_sha256", key_sha)):
+            if not isinstance(value, str) or _ADDRESS.fullmatch(value) is None:
+                raise _damaged_row(entry_id, column, value)
+        return self.root / BASES / f"{sha}-{key_sha}.npz", str(key_sha)
+
+    def store_bases(self, entry_id: int, writer: Callable[[Path], None]) -> Path:
+        """Write the entry's bases cache atomically with ``writer(temporary path)``.
+
+        A crash leaves no half-written cache (``meshmark.files.FileSet``); an existing
+        cache is replaced.
+        """
+        if self.mode == "read":
+            raise RegistryError("this registry was opened read-only")
+        path, _ = self.bases_path(entry_id)
+        try:
+            path.parent.mkdir(exist_ok=True)
+        except OSError as exc:
+            raise RegistryError(f"cannot create {path.parent}: {exc}") from exc
+        with FileSet(force=True) as files:
+            files.add(path, writer)
+            files.commit()
+        return path
+
     def key_json(self, entry_id: int) -> str:
         """The stored key document (JSON text) of an entry."""
         text = self._column(entry_id, "key_json")
@@ -436,6 +473,10 @@ class Registry:
             entry: Entry | None = self._entry(rows[0])
         except RegistryError:
             entry = None
+        try:
+            bases: Path | None = self.bases_path(value)[0] if entry is not None else None
+        except RegistryError:
+            bases = None
         trash: Path | None = None
         try:
             with write(self._con) as con:
@@ -455,6 +496,8 @@ class Registry:
             raise
         if trash is not None:
             trash.unlink(missing_ok=True)
+        if bases is not None:  # a cache of this entry only (named by its key too)
+            bases.unlink(missing_ok=True)
         return entry
 
     # -- identification -----------------------------------------------------------------

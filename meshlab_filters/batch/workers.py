@@ -109,9 +109,10 @@ def _verify_with(rule: Mapping[str, Any]) -> Any:
     import meshmark
 
     def verify(V_o: np.ndarray, F_o: np.ndarray, V_s: np.ndarray, F_s: np.ndarray,
-               key: Any) -> Any:
+               key: Any, bases: Any = None) -> Any:
         return meshmark.verify(V_o, F_o, V_s, F_s, key, threshold=rule["threshold"],
-                               max_false_positive=rule["max_false_positive"], jobs=WORKER_JOBS)
+                               max_false_positive=rule["max_false_positive"], jobs=WORKER_JOBS,
+                               bases=bases)
 
     return verify
 

@@ -31,6 +31,7 @@ import numpy as np
 
 import meshmark
 from meshmark import defaults
+from meshmark.bases_cache import original_bases, write_bases
 from meshmark.errors import KeyMismatchError, MeshmarkError
 from meshmark.registry import DB_NAME, Match, Registration, Registry, default_registry_dir
 from meshmark.registry.database import inspect_database
@@ -54,8 +55,13 @@ def _load(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
 
 
 def register_original(original_path: str | os.PathLike, key_path: str | os.PathLike,
-                      registry_dir: str | os.PathLike | None = None) -> Registration:
+                      registry_dir: str | os.PathLike | None = None, *,
+                      cache_bases: bool = True) -> Registration:
     """Register ORIGINAL with its key file; returns what was done (new or existing entry).
+
+    cache_bases: also solve and store the original's band bases for this key
+    (:mod:`meshmark.bases_cache`, about 400 bytes per vertex at the defaults), so that
+    ``verify --registry`` skips the original's eigen-solves; kept when already stored.
 
     The key must parse as a ``meshmark.Key`` (else :class:`~meshmark.errors.KeyFormatError`)
     and its fingerprint must be ORIGINAL's geometry — the check ``verify`` makes,
@@ -76,9 +82,15 @@ def register_original(original_path: str | os.PathLike, key_path: str | os.PathL
     except MeshmarkError as exc:
         raise MeshmarkError(f"cannot describe {original_path}: {exc}") from exc
     with Registry(root, mode="create") as reg:
-        return reg.register(original_path, key.to_json(), desc,
+        done = reg.register(original_path, key.to_json(), desc,
                             descriptor_version=DESCRIPTOR_VERSION, n_vertices=len(V),
                             n_faces=len(F))
+        path, key_sha = reg.bases_path(done.entry.id)
+        if cache_bases and not path.is_file():
+            bases = original_bases(V, F, key)
+            reg.store_bases(done.entry.id,
+                            lambda tmp: write_bases(tmp, bases, key_digest=key_sha))
+        return done
 
 
 def registration_dict(done: Registration) -> dict[str, Any]:
@@ -116,9 +128,9 @@ def identify_and_verify(suspect_path: str | os.PathLike,
     ``attempts``, ``candidates``, ``untried``, ``reason``; ``to_dict()`` is its JSON.
     """
 
-    def verify(V_o, F_o, V, F, key):
+    def verify(V_o, F_o, V, F, key, bases=None):
         return meshmark.verify(V_o, F_o, V, F, key, threshold=threshold,
-                               max_false_positive=max_false_positive)
+                               max_false_positive=max_false_positive, bases=bases)
 
     with Registry(registry_dir, mode="read") as reg:
         V_s, F_s = _load(suspect_path)
@@ -134,7 +146,8 @@ def _add_registry_option(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_register(args: argparse.Namespace) -> int:
-    done = register_original(args.original, args.key, args.registry)
+    done = register_original(args.original, args.key, args.registry,
+                             cache_bases=not args.no_bases_cache)
     entry = done.entry
     if args.json:
         print(json.dumps(registration_dict(done)))
@@ -248,6 +261,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("original", help="the original (unwatermarked) mesh")
     p.add_argument("--key", required=True, help="its secret key file (JSON)")
     p.add_argument("--json", action="store_true", help="print the entry as JSON")
+    p.add_argument("--no-bases-cache", action="store_true",
+                   help="do not store the original's band bases (about 400 bytes per vertex "
+                        "at the defaults); verify --registry then solves them every time")
     _add_registry_option(p)
     p.set_defaults(func=cmd_register)
 
