@@ -25,6 +25,7 @@ from typing import Any
 import meshmark
 from meshlab_filters.attacks import ATTACK_LEVELS
 from meshlab_filters.bench.engine import (
+    MESSAGE,
     Calibration,
     Cell,
     ResultCache,
@@ -39,7 +40,9 @@ from meshlab_filters.bench.report import markdown_table, result_versions, write_
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ["cow", "elephant", "decimated-max", "rocker-arm", "hand_closed", "venus-original",
           "camelhead", "fandisk"]
-SCHEMES = ["meshmark", "paper"]
+SCHEMES = ["meshmark", "paper", MESSAGE]
+#: Schemes of the false-positive reads (the message scheme's key has the same chips).
+FP_SCHEMES = ["meshmark", "paper"]
 #: Attacks applied to the unwatermarked meshes of the false-positive check.
 FP_ATTACKS: list[tuple[str | None, Any]] = [(None, None), ("noise", 0.3),
                                             ("simplification", 50), ("similarity", None)]
@@ -56,7 +59,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--models", type=_names, default=MODELS)
     p.add_argument("--schemes", type=_names, default=SCHEMES)
-    p.add_argument("--fp-schemes", type=_names, default=SCHEMES)
+    p.add_argument("--fp-schemes", type=_names, default=FP_SCHEMES)
     p.add_argument("--fp-models", type=_names, default=None, help="default: all shared meshes")
     p.add_argument("--budget", type=float, default=0.02)
     p.add_argument("--seed", type=int, default=1)
@@ -93,11 +96,17 @@ def fp_cells(models: list[str], schemes: list[str], seed: int) -> list[Cell]:
 
 
 def _cell(res: dict[str, Any] | None) -> str:
+    """correlation (bit errors) T statistic, ● present by the calibrated rule (○ not),
+    and for a message key ✉ when the message decoded with a valid CRC."""
     if not res:
         return "…"
     if res.get("error"):
         return "err"
-    return f"{res['correlation']:.2f} ({res['bit_errors']})"
+    text = (f"{res['correlation']:.2f} ({res['bit_errors']}) "
+            f"{res.get('statistic', float('nan')):.1f} {'●' if res['present'] else '○'}")
+    if res.get("message_ok") is not None:
+        text += " ✉" if res["message_ok"] else " ✗"
+    return text
 
 
 def report(args: argparse.Namespace, version: str, strength: dict, calib: dict,
@@ -111,9 +120,15 @@ def report(args: argparse.Namespace, version: str, strength: dict, calib: dict,
         f"version {result_versions([*results.values(), *calib.values()])} (current "
         f"{version}; hash of core/*.py and the attack/distance modules, result count in "
         f"brackets). Every scheme embedded at MRMS ≤ {args.budget} % of the bounding-box "
-        f"diagonal (`embed_within_budget`), embedding seed {args.seed}, attack seed 0, 32 "
-        f"bits, models at full resolution. Cell: correlation (bit errors of 32); present "
-        f"when ≥ 0.8. '…' = not computed yet, 'err' = the attack or verify raised. "
+        f"diagonal (`embed_within_budget`), embedding seed {args.seed}, attack seed 0, "
+        f"models at full resolution, default bits (32, fewer on small meshes: the "
+        f"capacity-aware defaults; `{MESSAGE}`: a 100-character message, 1,644 coded "
+        f"bits). Cell: bit correlation (bit errors), the chip statistic T, then ● when "
+        f"present by the calibrated verdict (false-alarm bound exp(−T²/2) ≤ 1e-6, "
+        f"T ≥ 5.26; SPEC §3) or ○ when absent; the paper's rule is correlation ≥ 0.8. "
+        f"Message keys: ✉ the message decoded with a valid CRC, ✗ it did not. "
+        f"'…' = not computed yet (or the scheme cannot embed on that model), 'err' = the "
+        f"attack or verify raised. "
         f"{done}/{len(cells) + len(fps)} cells done; {computed} computed in this run "
         f"({elapsed:.0f} s).\n\n",
         "Machine: 2 cores shared with other experiments; BLAS limited to one thread per "
@@ -136,7 +151,12 @@ def report(args: argparse.Namespace, version: str, strength: dict, calib: dict,
                if r and "correlation" in r]
         if got:
             n_ok = sum(r["present"] for r in got)
-            parts.append(f"Detected in {n_ok}/{len(got)} computed cells.\n\n")
+            n_paper = sum(r["correlation"] >= 0.8 for r in got)
+            msg = [r["message_ok"] for r in got if r.get("message_ok") is not None]
+            parts.append(f"Detected in {n_ok}/{len(got)} computed cells by the calibrated "
+                         f"verdict, {n_paper}/{len(got)} by correlation ≥ 0.8"
+                         + (f"; message decoded in {sum(msg)}/{len(msg)}" if msg else "")
+                         + ".\n\n")
     parts.append("## False positives\n\n")
     body = []
     for s in args.fp_schemes:
@@ -150,10 +170,15 @@ def report(args: argparse.Namespace, version: str, strength: dict, calib: dict,
                                            none, "")):
             corr = [r[f"{key}_correlation" if key else "correlation"] for r in rs]
             pres = [r[f"{key}_present" if key else "present"] for r in rs]
-            body.append([s, label, len(rs), sum(pres),
-                         f"{max(corr):.3f}" if corr else "…"])
+            lfa = [r.get(f"{key}_log10_false_alarm" if key else "log10_false_alarm")
+                   for r in rs]
+            lfa = [x for x in lfa if x is not None]
+            body.append([s, label, len(rs), sum(pres), sum(c >= 0.8 for c in corr),
+                         f"{max(corr):.3f}" if corr else "…",
+                         f"1e{min(lfa):.1f}" if lfa else "…"])
     parts.append(markdown_table(["scheme", "reads", "count", "present (target 0)",
-                                 "largest correlation"], body) + "\n")
+                                 "corr ≥ 0.8", "largest correlation",
+                                 "smallest false-alarm bound"], body) + "\n")
     worst = sorted(((results[c]["correlation"], c) for c in fps
                     if "correlation" in results.get(c, {})), key=lambda t: -t[0])[:5]
     if worst:

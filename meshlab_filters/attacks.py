@@ -192,6 +192,29 @@ def smooth_then_simplify(V: np.ndarray, F: np.ndarray, level: Any = (9, 20),
     return simplification(V1, F1, removed, seed)
 
 
+def decimate_smooth_pose(V: np.ndarray, F: np.ndarray, level: Any = (50, 3),
+                         seed: int = 0) -> Mesh:
+    """Issue 11's combined copy: decimate, smooth with MeshLab's Laplacian, re-pose.
+
+    ``level`` = (% of faces removed, smoothing steps), a pair or the text "50,3":
+    :func:`simplification`, then ``apply_coord_laplacian_smoothing`` (MeshLab's default
+    cotangent weights, boundary smoothed too) for that many steps, then a random
+    similarity (rotation, scale in [0.1, 10], translation; from ``seed``), the way a
+    resampled and smoothed copy is re-posed in an asset library.
+    """
+    removed, steps = core.pair_level(level, "decimate_smooth_pose")
+    if steps < 0 or steps != int(steps):
+        raise MeshmarkError(f"decimate_smooth_pose: smoothing steps must be a count, "
+                            f"got {steps!r}")
+    V1, F1 = simplification(V, F, removed, seed)
+    ms = _meshset(V1, F1)
+    if steps:
+        _apply(ms, "apply_coord_laplacian_smoothing", stepsmoothnum=int(steps),
+               cotangentweight=True)
+    V2, F2 = _result(ms)
+    return core.similarity(V2, F2, None, seed)
+
+
 # --------------------------------------------------------------------------- tables
 
 #: The pymeshlab attacks, by name (same spec type as :data:`meshmark.evaluation.attacks.ATTACKS`).
@@ -214,6 +237,10 @@ MESHLAB_ATTACKS: dict[str, AttackSpec] = {
                    ((9, 20), (8, 30), (7, 35), (25, 30)),
                    "(iterations, % of faces removed)",
                    "umbrella smoothing, then simplification (paper table 5)", "paper"),
+        AttackSpec("decimate_smooth_pose", decimate_smooth_pose, ((50, 3),),
+                   "(% of faces removed, Laplacian steps)",
+                   "simplification, MeshLab cotangent Laplacian smoothing, then a random "
+                   "similarity (issue 11)", "extra"),
     ]
 }
 

@@ -322,6 +322,35 @@ def test_noise_then_simplify_keeps_80_percent_of_faces(cow):
     assert len(F2) / len(F) == pytest.approx(0.8, abs=0.02)
 
 
+def test_decimate_smooth_pose_decimates_smooths_and_reposes(cow):
+    V, F = cow
+    V2, F2 = ml.decimate_smooth_pose(V, F, (50, 3), seed=4)
+    assert len(F2) / len(F) == pytest.approx(0.5, abs=0.02)
+    V_dec, F_dec = ml.simplification(V, F, 50)
+    np.testing.assert_array_equal(F2, F_dec)  # faces of the decimation, positions moved
+    # undo the similarity: what is left is the smoothing, which shrinks the copy a little
+    _, V_back = _procrustes(V2, V_dec)
+    moved = np.linalg.norm(V_back - V_dec, axis=1)
+    diag = np.linalg.norm(np.ptp(V, axis=0))
+    assert 1e-4 * diag < np.median(moved) < 2e-2 * diag
+    V0, _ = ml.decimate_smooth_pose(V, F, (50, 0), seed=4)  # no smoothing: a pure pose
+    assert np.allclose(_procrustes(V0, V_dec)[1], V_dec, atol=1e-9 * diag)
+    with pytest.raises(MeshmarkError, match="count"):
+        ml.decimate_smooth_pose(V, F, (50, 2.5))
+
+
+def _procrustes(A: np.ndarray, B: np.ndarray) -> tuple[float, np.ndarray]:
+    """Best similarity of A onto B (same rows): (scale, A mapped)."""
+    a, b = A - A.mean(0), B - B.mean(0)
+    U, S, Wt = np.linalg.svd(a.T @ b)
+    R = U @ Wt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Wt
+    s = S.sum() / (a ** 2).sum()
+    return s, s * a @ R + B.mean(0)
+
+
 # --------------------------------------------------------------------------- tables
 
 

@@ -45,6 +45,12 @@ WRONG_KEY_OFFSET = 7919
 ADAPTIVE = "meshmark-adaptive"
 #: Label of the meshmark scheme without its tangential part (tangent = 0).
 NORMAL_ONLY = "meshmark-normal"
+#: Label of the meshmark scheme carrying :data:`MESSAGE_100` instead of 32 bits.
+MESSAGE = "meshmark-message"
+#: The 100-character message of the message-payload rows (issue 11): 1,644 coded bits
+#: after the CRC and the rate-1/2 convolutional code.
+MESSAGE_100 = ("(c) 2026 ACME Studio - licence 4471-BX - asset 00917 - "
+               "contact owner@acme.example - meshmark v1 ....")
 #: Modules outside the core whose source changes the results.
 _EXTRA_SOURCES = ("attacks.py", "budget.py", "distance.py", "io.py", "bench/models.py")
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -224,11 +230,14 @@ class ProgressBar:
 
 def scheme_options(label: str) -> dict[str, Any]:
     """embed() options of a scheme label (``meshmark-adaptive`` = meshmark, adaptive=True;
-    ``meshmark-normal`` = meshmark, tangent=0)."""
+    ``meshmark-normal`` = meshmark, tangent=0; ``meshmark-message`` = meshmark carrying
+    :data:`MESSAGE_100`)."""
     if label == ADAPTIVE:
         return {"scheme": "meshmark", "adaptive": True}
     if label == NORMAL_ONLY:
         return {"scheme": "meshmark", "tangent": 0.0}
+    if label == MESSAGE:
+        return {"scheme": "meshmark", "message": MESSAGE_100}
     return {"scheme": label}
 
 
@@ -305,7 +314,7 @@ def run_cell(cell: Cell) -> dict[str, Any]:
             fpp=float(r.false_positive_probability), missing=float(r.missing_fraction),
             response_max=float(np.max(r.responses)) if len(r.responses) else 0.0,
             suspect_vertices=int(len(Vs)), suspect_faces=int(len(Fs)),
-            t_attack=t1 - t0, t_verify=t2 - t1,
+            t_attack=t1 - t0, t_verify=t2 - t1, message_ok=r.message_crc_ok,
         )
         if cell.responses:
             out["responses"] = [round(float(x), 4) for x in r.responses]
