@@ -12,21 +12,25 @@ import meshmark
 SCRIPT = textwrap.dedent("""
     import sys, numpy as np
     import meshmark, meshmark.spectral as spectral
-    real_eigh = np.linalg.eigh
+    real_solve = spectral.lowest_eigenpairs
     rng = np.random.default_rng(int(sys.argv[3]))
+    flips = [0]
 
-    def flipped_eigh(L):
-        lam, B = real_eigh(L)
-        return lam, B * rng.choice([-1.0, 1.0], B.shape[1])   # sign flipped on purpose
+    def flipped_solve(L, count, solver=None):                 # every solver path
+        lam, B = real_solve(L, count, solver)
+        signs = rng.choice([-1.0, 1.0], B.shape[1])
+        flips[0] += int((signs < 0).sum())
+        return lam, B * signs                                  # sign flipped on purpose
 
-    spectral.np.linalg.eigh = flipped_eigh
+    spectral.lowest_eigenpairs = flipped_solve
+    spectral.SOLVER = sys.argv[5]
     if sys.argv[4] == "no-canonical":                         # prove the test can fail
         spectral.canonical_signs = lambda B, V: B
     data = np.load(sys.argv[1])
     key = meshmark.Key.load(sys.argv[2])
     try:
         r = meshmark.verify(data["V"], data["F"], data["Vw"], data["F"], key)
-        print(r.correlation)
+        print(r.correlation, flips[0])
     except meshmark.KeyMismatchError as exc:
         print("mismatch", exc)
 """)
@@ -42,16 +46,18 @@ def saved(tmp_path_factory, cow):
     return folder
 
 
-def run(folder, seed, mode):
+def run(folder, seed, mode, solver="auto"):
     out = subprocess.run([sys.executable, "-c", SCRIPT, str(folder / "mesh.npz"),
-                          str(folder / "key.json"), str(seed), mode],
+                          str(folder / "key.json"), str(seed), mode, solver],
                          capture_output=True, text=True, timeout=300, check=True)
     return out.stdout.strip()
 
 
-@pytest.mark.parametrize("seed", [1, 2])
-def test_key_verifies_in_a_second_process_with_flipped_eigenvectors(saved, seed):
-    assert float(run(saved, seed, "canonical")) == 1.0
+@pytest.mark.parametrize(("seed", "solver"), [(1, "auto"), (2, "partial"), (3, "full")])
+def test_key_verifies_in_a_second_process_with_flipped_eigenvectors(saved, seed, solver):
+    correlation, flips = run(saved, seed, "canonical", solver).split()
+    assert float(correlation) == 1.0
+    assert int(flips) > 100  # the patched solver really was the one verify used
 
 
 def test_without_canonical_signs_the_flip_is_caught_by_the_band_checksum(saved):
