@@ -13,6 +13,9 @@ Each (model, jobs) runs in a fresh child process, so its peak resident memory
   ``--floor-fraction f`` times every (1/f)-th sub-mesh only and scales the sum up (for
   the multi-million-vertex models);
 * embed and verify (unattacked copy) with ``jobs`` threads (s), peak RSS after each;
+* cached verify (unless ``--no-cache``): the original's bases solved and written with
+  ``meshmark.bases_cache`` (what ``registry register`` stores), read back, and the verify
+  repeated with them (s, file MB) — the repeat verify of ``verify --registry``;
 * save: ``save_mesh_like`` of the watermarked copy (the CLI's writer) into the
   git-ignored ``benchmarks/.cache`` (s), removed afterwards.
 
@@ -117,7 +120,7 @@ def lapack_floor(V, F, seed: int, scheme: str, fraction: float) -> tuple[float, 
     return total * scale / cores(), cpu * scale, len(verts)
 
 
-def run_one(name: str, scheme: str, jobs: int, fraction: float) -> dict:
+def run_one(name: str, scheme: str, jobs: int, fraction: float, with_cache: bool) -> dict:
     import meshmark
     from meshlab_filters.io import load_mesh, save_mesh_like
 
@@ -135,6 +138,7 @@ def run_one(name: str, scheme: str, jobs: int, fraction: float) -> dict:
     r = meshmark.verify(mesh.V, mesh.F, V_w, mesh.F, key, jobs=jobs)
     t_verify, c_verify = time.perf_counter() - t, time.process_time() - c
     peak_verify = peak_mib()
+    cached = cached_verify(mesh, V_w, key, jobs, name) if with_cache else {}
     out = CACHE / f"bench-out-{name}{path.suffix}"
     CACHE.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
@@ -148,7 +152,37 @@ def run_one(name: str, scheme: str, jobs: int, fraction: float) -> dict:
             "floor_cpu_s": floor_cpu, "embed_cpu_s": c_embed, "verify_cpu_s": c_verify,
             "embed_s": t_embed, "verify_s": t_verify, "peak_embed_mib": peak_embed,
             "peak_mib": peak_verify, "correlation": r.correlation, "present": r.present,
-            "load_avg": [load_before, os.getloadavg()[0]]}
+            "statistic": r.statistic, **cached, "load_avg": [load_before, os.getloadavg()[0]]}
+
+
+def cached_verify(mesh, V_w, key, jobs: int, name: str) -> dict:
+    """Verify again with the original's bases read from a cache file (``bases_cache``).
+
+    Times the solve-and-write of the cache (what ``registry register`` adds), then the
+    read of the file plus the verify that uses it; checks the result is the uncached one.
+    """
+    import meshmark
+    from meshmark.bases_cache import original_bases, read_bases, write_bases
+
+    CACHE.mkdir(parents=True, exist_ok=True)
+    path = CACHE / f"bench-bases-{name}.npz"
+    t = time.perf_counter()
+    bases = original_bases(mesh.V, mesh.F, key, jobs=jobs)
+    write_bases(path, bases, key_digest="bench")
+    t_store = time.perf_counter() - t
+    del bases
+    size_mb = path.stat().st_size / 1e6
+    t = time.perf_counter()
+    bases = read_bases(path, key_digest="bench")
+    t_read = time.perf_counter() - t
+    assert bases is not None
+    t = time.perf_counter()
+    r = meshmark.verify(mesh.V, mesh.F, V_w, mesh.F, key, jobs=jobs, bases=bases)
+    t_verify = time.perf_counter() - t
+    path.unlink()
+    assert r.present
+    return {"cache_store_s": t_store, "cache_read_s": t_read, "cached_verify_s": t_verify,
+            "cache_mb": size_mb, "cached_statistic": r.statistic}
 
 
 def main() -> None:
@@ -159,10 +193,13 @@ def main() -> None:
                         help="thread counts to run, each in its own child (default: all cores)")
     parser.add_argument("--scheme", default="meshmark")
     parser.add_argument("--floor-fraction", type=float, default=1.0)
+    parser.add_argument("--no-cache", action="store_true",
+                        help="skip the cached verify (it writes ~400 bytes per vertex)")
     parser.add_argument("--one", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.one:
-        print(json.dumps(run_one(args.one, args.scheme, args.jobs[0], args.floor_fraction)))
+        print(json.dumps(run_one(args.one, args.scheme, args.jobs[0], args.floor_fraction,
+                                 not args.no_cache)))
         return
     rows = []
     for name in args.models:
@@ -170,6 +207,7 @@ def main() -> None:
         for jobs in args.jobs:
             cmd = [sys.executable, __file__, "--one", name, "--scheme", args.scheme,
                    "--jobs", str(jobs), "--floor-fraction", str(args.floor_fraction)]
+            cmd += ["--no-cache"] if args.no_cache else []
             out = subprocess.run(cmd, capture_output=True, text=True, check=True)
             rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
             print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
@@ -200,6 +238,19 @@ def main() -> None:
               f"{r['verify_cpu_s'] / r['floor_cpu_s']:.2f}× | "
               f"{r['embed_cpu_s'] / r['embed_s']:.2f} / {r['verify_cpu_s'] / r['verify_s']:.2f} | "
               f"{r['file_mb']:.1f} |")
+    cached = [r for r in rows if "cached_verify_s" in r]
+    if cached:
+        # a repeat verify through the registry: read the cache + verify without solves
+        print()
+        print("| model | jobs | verify s | cache read s | cached verify s | (read + cached) / "
+              "verify | cache MB | solve + write cache s | same statistic |")
+        print("|---|---:|---:|---:|---:|---:|---:|---:|---|")
+        for r in cached:
+            total = r["cache_read_s"] + r["cached_verify_s"]
+            print(f"| {r['model']} | {r['jobs']} | {r['verify_s']:.2f} | "
+                  f"{r['cache_read_s']:.2f} | {r['cached_verify_s']:.2f} | "
+                  f"{total / r['verify_s']:.2f}× | {r['cache_mb']:.0f} | "
+                  f"{r['cache_store_s']:.2f} | {r['cached_statistic'] == r['statistic']} |")
 
 
 if __name__ == "__main__":
