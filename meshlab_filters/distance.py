@@ -35,6 +35,8 @@ from collections.abc import Callable
 import numpy as np
 import pymeshlab
 
+from meshmark.budget import search_strength
+
 __all__ = ["mrms", "hausdorff", "one_sided_distance", "surface_samples", "strength_for_budget"]
 
 MIN_SAMPLES = 30_000
@@ -182,10 +184,8 @@ def strength_for_budget(
     ``make_watermarked(s)`` returns the (m, 3) watermarked vertices for strength s, with
     the connectivity F of the original V. The displacement is linear in s, so MRMS(s) is
     close to linear and MRMS(0) = 0: the search probes ``hi``, then takes secant steps
-    aimed at (1 − tol/2)·max_mrms — through the origin first, then in log-log space
-    between the bracketing evaluations (exact when MRMS ∝ s^p) — falling back to
-    bisection when a step leaves the bracket or the same side is hit twice running.
-    A linear response takes 2–3 evaluations.
+    aimed at (1 − tol/2)·max_mrms (``meshmark.budget.search_strength``, the search every
+    front end's budget shares). A linear response takes 2–3 evaluations.
 
     Args:
         make_watermarked: strength → (m, 3) vertices.
@@ -204,64 +204,9 @@ def strength_for_budget(
     Raises:
         ValueError: bad arguments, or MRMS(lo) already exceeds the budget.
     """
-    if not (max_mrms > 0 and 0 < tol < 1 and 0 <= lo < hi):
-        raise ValueError("need max_mrms > 0, 0 < tol < 1 and 0 <= lo < hi")
     V, F = _arrays(V, F)
 
     def f(s: float) -> float:
         return mrms(V, F, np.asarray(make_watermarked(s), dtype=np.float64), F)
 
-    target = (1.0 - 0.5 * tol) * max_mrms
-    accept_lo = (1.0 - tol) * max_mrms
-
-    def too_high(val: float) -> ValueError:
-        return ValueError(
-            f"MRMS at the lowest strength {lo} is {val:.6g} %, above the budget "
-            f"{max_mrms:.6g} %"
-        )
-
-    n_eval = 1
-    f_hi = f(hi)
-    if f_hi <= max_mrms:
-        return float(hi), f_hi
-    # feasible side of the bracket; MRMS(0) = 0 for a displacement linear in s
-    s_lo, f_lo = (0.0, 0.0) if lo == 0 else (lo, None)
-    s_hi = hi
-    best: tuple[float, float] | None = (0.0, 0.0) if lo == 0 else None
-    last_side, stuck = "", False
-    while n_eval < max_evals:
-        width = s_hi - s_lo
-        if f_lo is None or f_lo <= 0:
-            # secant through the origin (MRMS(0) = 0)
-            guess = s_hi * target / f_hi
-        else:
-            # secant in log-log space: exact for MRMS ∝ s^p, so for the linear case too
-            p = np.log(f_hi / f_lo) / np.log(s_hi / s_lo)
-            guess = s_lo * (target / f_lo) ** (1.0 / p) if p > 0 else 0.5 * (s_lo + s_hi)
-        if f_lo is None and guess <= lo:
-            guess = lo  # the budget is probably below MRMS(lo): check lo itself
-        elif stuck or not (s_lo + 1e-3 * width < guess < s_hi - 1e-3 * width):
-            # bisection when the step leaves the bracket or one side stagnates
-            guess = np.sqrt(s_lo * s_hi) if s_lo > 0 else 0.5 * (s_lo + s_hi)
-        guess = float(guess)
-        val = f(guess)
-        n_eval += 1
-        side = "lo" if val <= max_mrms else "hi"
-        stuck = side == last_side
-        last_side = side
-        if side == "lo":
-            if best is None or guess > best[0]:
-                best = (guess, val)
-            if val >= accept_lo:
-                return guess, val
-            s_lo, f_lo = guess, val
-        else:
-            if guess <= lo:
-                raise too_high(val)
-            s_hi, f_hi = guess, val
-    if best is None:
-        val = f(lo)
-        if val > max_mrms:
-            raise too_high(val)
-        best = (float(lo), val)
-    return best
+    return search_strength(f, max_mrms, lo=lo, hi=hi, tol=tol, max_evals=max_evals)
