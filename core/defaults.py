@@ -68,6 +68,10 @@ TANGENT_RANGE = (0.0, 4.0)
 THRESHOLD_RANGE = (0.0, 1.0)
 #: ``max_mrms`` distortion budget, in % of the bounding-box diagonal.
 MAX_MRMS_RANGE = (1e-4, 1.0)
+#: The budget a front end proposes when its user switches the MRMS budget on (Blender's
+#: panel; the command line has none: ``--max-mrms`` is off unless given) — the MRMS the
+#: default strength was chosen to land near.
+SUGGESTED_MAX_MRMS = 0.02
 #: Largest |coordinate| of a mesh: beyond it squared distances and the key's JSON
 #: fingerprint overflow float64.
 MAX_COORDINATE = 1e150

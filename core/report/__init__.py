@@ -3,12 +3,15 @@ distortion an embedding caused (issue 15).
 
 Optional like ``meshmark.evaluation``: it needs jinja2 and matplotlib (extra
 ``meshmark[report]``), imported inside the functions, so ``import meshmark.report`` does
-not; the Blender extension leaves it out (Blender's Python has neither). By role:
+not; the Blender extension bundles it with jinja2 and matplotlib as wheels (Blender's own
+Python has neither). By role:
 
 * ``evidence`` — what verify saw (``soft_readings``), the key's public parameters, the
   words of the verdict, file hashes;
-* ``distortion`` — ``embed_distortion`` (MRMS and MSDM2 against the original);
+* ``distortion`` — ``embed_distortion`` (MRMS and MSDM2 against the original),
+  ``mrms_budget`` (numpy MRMS budget, Blender's ``max_mrms``), ``vertex_displacement``;
 * ``figures`` — the matplotlib pictures and ``render_preview`` (``embed --preview``);
+  ``heat_colors`` (numpy only: the heat map's colours per vertex, Blender's heat map);
 * ``html`` — the template, ``write_report`` and ``report_from_verify`` (one call for the
   front ends).
 """
@@ -16,14 +19,21 @@ not; the Blender extension leaves it out (Blender's Python has neither). By role
 import importlib.util
 
 from ..errors import MeshmarkError
-from .distortion import MSDM2_MAX_VERTICES, embed_distortion
+from .distortion import (
+    MSDM2_MAX_VERTICES,
+    embed_distortion,
+    mrms_budget,
+    mrms_percent,
+    vertex_displacement,
+)
 from .evidence import file_sha256, key_parameters, soft_readings
-from .figures import MAX_DRAWN_FACES, preview_png, render_preview
+from .figures import MAX_DRAWN_FACES, heat_colors, preview_png, render_preview
 from .html import evidence_from_verify, render_report, report_from_verify, write_report
 
 __all__ = ["MAX_DRAWN_FACES", "MSDM2_MAX_VERTICES", "embed_distortion", "require",
-           "evidence_from_verify", "file_sha256", "key_parameters", "preview_png", "render_preview",
-           "render_report", "report_from_verify", "soft_readings", "write_report"]
+           "evidence_from_verify", "file_sha256", "heat_colors", "key_parameters",
+           "mrms_budget", "mrms_percent", "preview_png", "render_preview", "render_report",
+           "report_from_verify", "soft_readings", "vertex_displacement", "write_report"]
 
 
 def require(*modules: str) -> None:

@@ -19,7 +19,7 @@ from ..errors import MeshmarkError
 from ..files import atomic_write, check_target
 from ..mesh import bbox_diagonal, face_normals, referenced_mask, validate_mesh
 
-__all__ = ["MAX_DRAWN_FACES", "bits_figure", "heat_figure", "null_figure", "png",
+__all__ = ["MAX_DRAWN_FACES", "bits_figure", "heat_colors", "heat_figure", "null_figure", "png",
            "preview_png", "render_preview", "views_figure"]
 
 #: Beyond this many triangles the figures draw vertices as points (drawing polygons one
@@ -132,6 +132,43 @@ def heat_figure(V: np.ndarray, F: np.ndarray, displacement: np.ndarray, title: s
         cb.set_label("displacement, % of the bounding-box diagonal")
     fig.suptitle(title, fontsize=11, y=0.93)
     return fig
+
+
+#: matplotlib's "inferno" (the report's heat map) at 0, 1/8, ..., 1, sRGB: heat_colors
+#: interpolates it without matplotlib.
+_INFERNO = np.array([
+    [0.001462, 0.000466, 0.013866], [0.129285, 0.047293, 0.290788],
+    [0.341500, 0.062325, 0.429425], [0.540920, 0.134729, 0.415123],
+    [0.735683, 0.215906, 0.330245], [0.894305, 0.353399, 0.193584],
+    [0.978422, 0.557937, 0.034931], [0.974638, 0.797692, 0.206332],
+    [0.988362, 0.998364, 0.644924]])
+
+
+def heat_colors(V: np.ndarray, F: np.ndarray, displacement: np.ndarray, *,
+                linear: bool = False) -> np.ndarray:
+    """(m, 4) RGBA in [0, 1] per vertex: the report's heat map of a displacement as vertex
+    colours (numpy only; Blender's heat-map colour attribute).
+
+    Same scale as ``heat_figure``: 0 → dark, the 99.5th percentile of the referenced
+    vertices' displacement and above → bright (matplotlib's "inferno", interpolated);
+    unreferenced vertices are dark. ``linear``: linear-light values (Blender's float
+    colour attributes) instead of sRGB.
+    """
+    V, F = validate_mesh(V, F)
+    d = np.asarray(displacement, dtype=np.float64)
+    if d.shape != (len(V),) or not np.all(np.isfinite(d)):
+        raise MeshmarkError(f"displacement must be ({len(V)},) finite values, got {d.shape}")
+    used = referenced_mask(F, len(V))
+    d = np.where(used, d, 0.0)
+    vmax = float(np.percentile(d[used], 99.5)) if used.any() else 0.0
+    vmax = vmax or float(d.max()) or 1.0
+    x = np.clip(d / vmax, 0.0, 1.0) * (len(_INFERNO) - 1)
+    i = np.minimum(x.astype(np.int64), len(_INFERNO) - 2)
+    t = (x - i)[:, None]
+    rgb = (1.0 - t) * _INFERNO[i] + t * _INFERNO[i + 1]
+    if linear:
+        rgb = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+    return np.hstack([rgb, np.ones((len(V), 1))])
 
 
 def preview_png(V: np.ndarray, F: np.ndarray, displacement: np.ndarray) -> bytes:

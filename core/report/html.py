@@ -23,6 +23,7 @@ from ..errors import MeshmarkError
 from ..files import atomic_write, check_target
 from ..mesh import validate_mesh
 from ..version import __version__
+from .distortion import vertex_displacement
 from .evidence import explain, file_sha256, fmt, key_parameters, soft_readings
 from .figures import bits_figure, heat_figure, null_figure, png, views_figure
 
@@ -176,8 +177,7 @@ def evidence_from_verify(*, V_original: np.ndarray, F_original: np.ndarray,
             names[what] = Path(p).name
     disp = None
     if V_marked is not None:
-        disp = np.linalg.norm(np.asarray(V_marked, dtype=np.float64)
-                              - np.asarray(V_original, dtype=np.float64), axis=1)
+        disp = vertex_displacement(V_original, V_marked)
     return dict(
         result=result.to_dict(), V_original=V_original, F_original=F_original,
         V_suspect_registered=sr["V_registered"], F_suspect=sr["F_registered"],
