@@ -33,7 +33,8 @@ from .html import evidence_from_verify, render_report, report_from_verify, write
 __all__ = ["MAX_DRAWN_FACES", "MSDM2_MAX_VERTICES", "embed_distortion", "require",
            "evidence_from_verify", "file_sha256", "heat_colors", "key_parameters",
            "mrms_budget", "mrms_percent", "preview_png", "render_preview", "render_report",
-           "report_from_verify", "soft_readings", "vertex_displacement", "write_report"]
+           "report_from_verify", "soft_readings", "unavailable", "vertex_displacement",
+           "write_report"]
 
 
 def require(*modules: str) -> None:
@@ -42,3 +43,15 @@ def require(*modules: str) -> None:
     missing = [m for m in modules if importlib.util.find_spec(m) is None]
     if missing:
         raise MeshmarkError(f"{' and '.join(missing)} needed: pip install 'meshmark[report]'")
+
+
+def unavailable() -> str:
+    """Why the HTML report cannot be made in this Python ('' when it can): jinja2 and
+    matplotlib are imported for real (a wheel may be present but fail to load, e.g. built
+    for another Python). Blender's Save Report asks before the work."""
+    try:
+        import jinja2  # noqa: F401
+        import matplotlib  # noqa: F401
+    except Exception as exc:  # noqa: BLE001 - any failure to load is the answer
+        return f"{type(exc).__name__}: {exc}"
+    return ""
