@@ -6,12 +6,14 @@
 What it does, without a Blender binary:
 
 1. downloads (once, into the git-ignored cache ``blender_addon/wheels/``) the unmodified
-   scipy and pymetis wheels for each platform and Python version with
+   wheels of :data:`PINNED` — scipy and pymetis, and jinja2, matplotlib and their runtime
+   dependencies for the report — for each platform and Python version with
    ``pip download --only-binary=:all: --no-deps``; numpy is never bundled (Blender
    ships it);
 2. stages the extension in ``build/blender_extension/meshmark/``: the add-on modules,
    a copy of the core as ``vendor/meshmark`` (absolute ``meshmark.`` imports made
-   relative, so the copy never collides with an installed meshmark), the wheels, and
+   relative, so the copy never collides with an installed meshmark; without the
+   registry; the report's template with it), the wheels, and
    the manifest with ``platforms`` and ``wheels`` filled in;
 3. runs the extension build tool shipped inside the bpy wheel
    (``bpy/<version>/scripts/addons_core/bl_pkg/cli/blender_ext.py build
@@ -36,30 +38,45 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 CORE_DIR = ROOT / "core"
+CORE_DATA_ROOT = CORE_DIR
 DEFAULT_CACHE = HERE / "wheels"
 DEFAULT_STAGE = ROOT / "build" / "blender_extension"
 DEFAULT_DIST = ROOT / "dist"
 
 #: Pinned so every platform zip carries the same versions (all exist for cp311 and cp313).
-PINNED = {"scipy": "1.17.1", "pymetis": "2025.2.2"}
+#: scipy and pymetis (which imports typing_extensions) for the library; jinja2, matplotlib and every runtime dependency of
+#: theirs (Blender installs wheels without resolving dependencies: the list must be
+#: closed, which tests/test_blender.py checks against the packages' metadata) for the
+#: report (``meshmark.report``: Save Report). numpy is Blender's own, never bundled.
+PINNED = {
+    "scipy": "1.17.1", "pymetis": "2025.2.2", "typing-extensions": "4.16.0",
+    "jinja2": "3.1.6", "markupsafe": "3.0.4",
+    "matplotlib": "3.11.2", "contourpy": "1.3.3", "cycler": "0.12.1", "fonttools": "4.69.1",
+    "kiwisolver": "1.5.1", "packaging": "26.4", "pillow": "13.0.0", "pyparsing": "3.3.3",
+    "python-dateutil": "4.0.0", "tzdata": "2026.6",
+}
+#: Packages without which the core cannot load at all (the others serve the report).
+ESSENTIAL = ("scipy",)
 
-#: Blender platform -> the pip ``--platform`` tag to resolve wheels for. pip also accepts
-#: older compatible tags (manylinux_2_28 covers manylinux2014 = 2_17, macosx_12_0 covers
-#: 11_0 and 10_x). Caps: Blender 4.2+ needs glibc 2.28 on Linux; scipy's arm64 macOS
-#: wheels need macOS 12.
+#: Blender platform -> the pip ``--platform`` tag to resolve wheels for. pip expands a
+#: macOS tag to the older ones (macosx_12_0 covers 11_0 and 10_x) but not a
+#: ``manylinux_2_28`` one: the Linux downloads also pass :data:`OLDER_LINUX_TAGS`
+#: (matplotlib and kiwisolver publish manylinux_2_17/manylinux2014 wheels only). Caps:
+#: Blender 4.2+ needs glibc 2.28 on Linux; scipy's arm64 macOS wheels need macOS 12.
 PLATFORM_TAGS = {
     "linux-x64": "manylinux_2_28_x86_64",
     "windows-x64": "win_amd64",
     "macos-arm64": "macosx_12_0_arm64",
     "macos-x64": "macosx_11_0_x86_64",
 }
+#: glibc 2.17 … 2.27 tags that a manylinux_2_28 system also runs.
+OLDER_LINUX_TAGS = tuple(f"manylinux_2_{m}_x86_64" for m in range(27, 16, -1)) + (
+    "manylinux2014_x86_64",)
 PYTHONS = ("3.11", "3.13")
 
-#: Add-on modules that go into the extension (build.py itself and the cache do not).
-ADDON_FILES = (
-    "__init__.py", "api.py", "core_loader.py", "meshdata.py", "operators.py",
-    "panels.py", "preferences.py", "props.py",
-)
+#: Add-on modules that go into the extension: every module but build.py itself (the
+#: wheel cache is a folder, not copied).
+ADDON_FILES = tuple(sorted(p.name for p in HERE.glob("*.py") if p.name != "build.py"))
 
 
 class BuildError(RuntimeError):
@@ -87,31 +104,56 @@ def blender_ext_tool() -> Path:
     return found[-1]
 
 
+def _normalized(name: str) -> str:
+    return re.sub(r"[-_.]+", "_", name).lower()
+
+
 def _wheel_matches(name: str, package: str, version: str, py: str) -> bool:
+    """Whether wheel file ``name`` is ``package==version`` for CPython ``py`` ("3.11"):
+    a ``cpXY-cpXY`` (or ``abi3``) build, or a pure ``py3``/``py2.py3-none`` one."""
+    if not name.endswith(".whl"):
+        return False
+    parts = name[:-4].split("-")
+    if len(parts) not in (5, 6):
+        return False
+    dist, ver, pytag, abi = parts[0], parts[1], parts[-3], parts[-2]
+    if _normalized(dist) != _normalized(package) or ver != version:
+        return False
     cp = "cp" + py.replace(".", "")
-    return name.startswith(f"{package}-{version}-{cp}-{cp}-") and name.endswith(".whl")
+    tags = pytag.split(".")
+    return (cp in tags and abi in (cp, "abi3", "none")) or (
+        abi == "none" and any(t in ("py3", f"py{py.replace('.', '')}") for t in tags))
+
+
+def platform_options(platform: str) -> list[str]:
+    """The ``--platform`` options of ``pip download`` for a Blender platform."""
+    tags = [PLATFORM_TAGS[platform]]
+    if platform.startswith("linux"):
+        tags += OLDER_LINUX_TAGS
+    return [opt for t in tags for opt in ("--platform", t)]
 
 
 def download_wheels(platform: str, pythons: tuple[str, ...], cache: Path,
                     offline: bool = False) -> WheelSet:
-    """Fetch (or find in ``cache``) scipy and pymetis wheels for one platform.
+    """Fetch (or find in ``cache``) the :data:`PINNED` wheels for one platform.
 
     A package with no wheel for the platform (pymetis has none for Windows) is listed
     in ``missing`` instead of failing; a download error (no network) raises BuildError.
+    A pure-Python wheel serves every platform and Python version (it is listed once).
     """
-    tag = PLATFORM_TAGS[platform]
     cache.mkdir(parents=True, exist_ok=True)
     wheels: list[Path] = []
     missing: list[str] = []
     for py in pythons:
         for package, version in PINNED.items():
             if platform.startswith("linux"):
-                pattern_ok = lambda n: "linux" in n  # noqa: E731
+                pattern_ok = lambda n: "linux" in n or n.endswith("-any.whl")  # noqa: E731
             elif platform.startswith("windows"):
-                pattern_ok = lambda n: "win_amd64" in n  # noqa: E731
+                pattern_ok = lambda n: "win_amd64" in n or n.endswith("-any.whl")  # noqa: E731
             else:
                 arch = "arm64" if platform.endswith("arm64") else "x86_64"
-                pattern_ok = lambda n, a=arch: "macosx" in n and (a in n or "universal2" in n)  # noqa: E731
+                pattern_ok = lambda n, a=arch: n.endswith("-any.whl") or (  # noqa: E731
+                    "macosx" in n and (a in n or "universal2" in n))
 
             def cached(package: str = package, version: str = version, py: str = py,
                        ok=pattern_ok) -> list[Path]:
@@ -119,9 +161,11 @@ def download_wheels(platform: str, pythons: tuple[str, ...], cache: Path,
                         if _wheel_matches(p.name, package, version, py) and ok(p.name)]
 
             hits = cached()
+            # a platform build is preferred to a pure one (fonttools ships both)
+            hits.sort(key=lambda p: p.name.endswith("-any.whl"))
             if not hits and not offline:
                 cmd = [sys.executable, "-m", "pip", "download", "--only-binary=:all:",
-                       "--no-deps", "--platform", tag, "--python-version", py,
+                       "--no-deps", *platform_options(platform), "--python-version", py,
                        "--implementation", "cp", "--abi", "cp" + py.replace(".", ""),
                        "-d", str(cache), f"{package}=={version}"]
                 proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
@@ -134,10 +178,11 @@ def download_wheels(platform: str, pythons: tuple[str, ...], cache: Path,
                         f"pip download {package}=={version} for {platform} cp{py} failed: "
                         + text.strip().splitlines()[-1]
                     )
-                hits = cached()
+                hits = sorted(cached(), key=lambda p: p.name.endswith("-any.whl"))
             if not hits:
                 missing.append(f"{package} (cp{py.replace('.', '')})")
-            wheels.extend(hits[:1])
+            if hits and hits[0] not in wheels:  # a pure wheel serves both Pythons
+                wheels.append(hits[0])
     return WheelSet(platform, wheels, missing)
 
 
@@ -167,10 +212,13 @@ def relativize_core_source(text: str, depth: int, filename: str = "<core>") -> s
     return _ABS_FROM.sub(repl, text)
 
 
-#: Sub-packages of the core that the extension leaves out: the evaluation suite and the
-#: owner registry are not part of the watermark library (the add-on never calls them);
-#: the report needs jinja2 and matplotlib, which Blender's Python does not have.
-LEFT_OUT = ("evaluation", "registry", "report")
+#: Sub-packages of the core that the extension leaves out: the owner registry (the add-on
+#: never calls it). The report goes in (Save Report, the heat map, the MRMS budget) with
+#: the evaluation it measures with (numpy/scipy: ``report.distortion`` uses
+#: ``evaluation.msdm2.closest_points``); its jinja2 and matplotlib come as wheels.
+LEFT_OUT = ("registry",)
+#: Data files of the core that go with its modules (the report's template).
+CORE_DATA = ("report/templates/*.j2",)
 
 
 def copy_core(dest: Path) -> int:
@@ -189,6 +237,12 @@ def copy_core(dest: Path) -> int:
         out.write_text(relativize_core_source(src.read_text(encoding="utf-8"),
                                               len(rel.parts) - 1, str(rel)), encoding="utf-8")
         count += 1
+    for pattern in CORE_DATA:
+        for src in sorted(CORE_DATA_ROOT.glob(pattern)):
+            out = dest / src.relative_to(CORE_DATA_ROOT)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, out)
+            count += 1
     return count
 
 
@@ -260,12 +314,13 @@ def build(platforms: list[str], pythons: tuple[str, ...], *, cache: Path = DEFAU
     sets = []
     for p in platforms:
         ws = download_wheels(p, pythons, cache, offline=offline)
-        if any(m.startswith("scipy") for m in ws.missing):
-            raise BuildError(f"no scipy wheel for {p}: {', '.join(ws.missing)}")
+        essential = [m for m in ws.missing if m.split(" ")[0] in ESSENTIAL]
+        if essential:
+            raise BuildError(f"no wheel for {p}: {', '.join(essential)}")
         if ws.missing:
             log(f"warning: {p}: no wheel for {', '.join(ws.missing)} on PyPI; the zip is "
-                "built without it, and the core (which imports pymetis when it loads) "
-                "will report that it cannot be imported on this platform")
+                "built without it (pymetis: embedding falls back to the geometric "
+                "partitioner; a report dependency: Save Report says it is unavailable)")
         log(f"{p}: " + ", ".join(w.name for w in ws.wheels))
         sets.append(ws)
     src = stage(stage_root, sets)
