@@ -14,9 +14,9 @@ _MODULES: list = []
 
 def register() -> None:
     """Register settings, operators, panels and preferences (in that order)."""
-    from . import operators, panels, preferences, props
+    from . import operators, operators_verify, panels, preferences, props
 
-    _MODULES[:] = [props, operators, panels, preferences]
+    _MODULES[:] = [props, operators, operators_verify, panels, preferences]
     for module in _MODULES:
         module.register()
 

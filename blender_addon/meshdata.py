@@ -5,7 +5,8 @@ loop triangles (``loop_triangles.foreach_get("vertices")``), so quads and n-gons
 seen as Blender triangulates them, without changing the mesh.
 Writing: only vertex positions (``foreach_set("co")``), plus the same displacement on
 every shape key, so polygons, UVs, vertex groups, materials and shape-key offsets stay
-exactly as they were.
+exactly as they were; the heat map's colour attribute is the one other write.
+A suspect is read as shown (``evaluated_arrays``: modifiers applied on the fly).
 """
 
 from __future__ import annotations
@@ -23,12 +24,14 @@ def not_usable(message: str) -> Exception:
     return core_module("errors").InputError(message)
 
 
-def check_mesh_object(obj: bpy.types.Object | None, role: str = "object") -> bpy.types.Mesh:
+def check_mesh_object(obj: bpy.types.Object | None, role: str = "object", *,
+                      allow_modifiers: bool = False) -> bpy.types.Mesh:
     """Return ``obj.data`` if ``obj`` is a mesh object meshmark can work on, else raise.
 
     Refuses: no object, a non-mesh object, an object in Edit Mode (its mesh data is
     stale until Edit Mode is left), unapplied modifiers (the visible shape is not the
-    mesh data), and an empty mesh.
+    mesh data; unless ``allow_modifiers``: a suspect is read evaluated, see
+    :func:`evaluated_arrays`), and an empty mesh.
     """
     if obj is None:
         raise not_usable(f"No {role}: select a mesh object")
@@ -36,7 +39,7 @@ def check_mesh_object(obj: bpy.types.Object | None, role: str = "object") -> bpy
         raise not_usable(f"'{obj.name}' is a {obj.type.lower()} object, not a mesh")
     if obj.mode == "EDIT" or (obj.data is not None and obj.data.is_editmode):
         raise not_usable(f"'{obj.name}' is in Edit Mode: switch to Object Mode first")
-    if len(obj.modifiers):
+    if len(obj.modifiers) and not allow_modifiers:
         names = ", ".join(m.name for m in obj.modifiers)
         raise not_usable(
             f"'{obj.name}' has unapplied modifiers ({names}): apply or remove them first"
@@ -70,6 +73,47 @@ def mesh_to_arrays(mesh: bpy.types.Mesh) -> tuple[np.ndarray, np.ndarray]:
 def object_to_arrays(obj: bpy.types.Object, role: str = "object") -> tuple[np.ndarray, np.ndarray]:
     """Checked ``(V, F)`` of a mesh object, in its local coordinates."""
     return mesh_to_arrays(check_mesh_object(obj, role))
+
+
+def evaluated_arrays(obj: bpy.types.Object, role: str = "object",
+                     depsgraph: bpy.types.Depsgraph | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """``(V, F)`` of the object as it is shown: modifiers and shape keys applied
+    (``evaluated_get`` on the depsgraph, then ``to_mesh``), local coordinates."""
+    check_mesh_object(obj, role, allow_modifiers=True)
+    deps = depsgraph if depsgraph is not None else bpy.context.evaluated_depsgraph_get()
+    evaluated = obj.evaluated_get(deps)
+    mesh = evaluated.to_mesh()
+    try:
+        if len(mesh.vertices) == 0 or len(mesh.polygons) == 0:
+            raise not_usable(f"'{obj.name}' has no faces once its modifiers are applied")
+        return mesh_to_arrays(mesh)
+    finally:
+        evaluated.to_mesh_clear()
+
+
+def set_point_colors(mesh: bpy.types.Mesh, name: str, rgba: np.ndarray) -> None:
+    """Write (m, 4) linear RGBA as the float colour attribute ``name`` on the vertices
+    (replacing one of that name) and make it the active colour, as the viewport's
+    *Attribute* colour shows it."""
+    rgba = np.asarray(rgba, dtype=np.float32).reshape(-1, 4)
+    if len(rgba) != len(mesh.vertices):
+        raise ValueError(f"expected {len(mesh.vertices)} colours, got {len(rgba)}")
+    remove_attribute(mesh, name)
+    attr = mesh.color_attributes.new(name=name, type="FLOAT_COLOR", domain="POINT")
+    attr.data.foreach_set("color", rgba.ravel())
+    mesh.color_attributes.active_color = attr
+    mesh.update()
+
+
+def remove_attribute(mesh: bpy.types.Mesh, name: str) -> bool:
+    """Remove the colour attribute ``name``; False when there was none."""
+    attr = mesh.color_attributes.get(name)
+    if attr is None:
+        return False
+    mesh.color_attributes.remove(attr)
+    mesh.update()
+    return True
 
 
 def set_positions(mesh: bpy.types.Mesh, V: np.ndarray) -> None:

@@ -1,10 +1,11 @@
-"""Operators ``meshmark.embed`` and ``meshmark.verify``.
+"""The operator ``meshmark.embed`` and what every operator shares (``operators_verify``
+has verify, save report and the heat map).
 
-Each does its whole job in ``execute()`` (no modal, no invoke-only state), so it runs
-the same from the N-panel, from ``bpy.ops.meshmark.embed(...)`` in a headless script,
-and from ``blender --background --python``. An argument passed to the operator wins;
-an argument left unset is taken from the scene settings (``scene.meshmark``) that the
-panels edit.
+Each does its whole job in ``execute()`` (``invoke()`` only asks for a confirmation or a
+file name), so it runs the same from the N-panel, from ``bpy.ops.meshmark.embed(...)``
+in a headless script, and from ``blender --background --python``. An argument passed to
+the operator wins; an argument left unset is taken from the scene settings
+(``scene.meshmark``) that the panels edit.
 """
 
 import math
@@ -18,7 +19,7 @@ from bpy.types import Operator
 
 from . import api, meshdata
 from .core_loader import CoreUnavailableError, core_error_types
-from .props import embed_properties, verify_properties
+from .props import embed_properties
 
 
 def _setting(op: Operator, context: bpy.types.Context, name: str):
@@ -120,11 +121,13 @@ class MESHMARK_OT_embed(Operator):
     def _options(self, context: bpy.types.Context) -> dict:
         """The embedding options shared by one object and all selected ones."""
         use_message = _setting(self, context, "use_message")
+        use_budget = _setting(self, context, "use_max_mrms")
         return dict(
             seed=_setting(self, context, "seed"),
             bits=_setting(self, context, "bits"),
             message=_setting(self, context, "message") if use_message else None,
-            strength=_setting(self, context, "strength") or None,
+            strength=None if use_budget else _setting(self, context, "strength"),
+            max_mrms=_setting(self, context, "max_mrms") if use_budget else None,
             patch_size=_setting(self, context, "patch_size"),
             band=_setting(self, context, "band"),
             scheme=_setting(self, context, "scheme"),
@@ -134,11 +137,30 @@ class MESHMARK_OT_embed(Operator):
             scene=context.scene,
         )
 
+    def _targets(self, context: bpy.types.Context) -> list[bpy.types.Object]:
+        if self.all_selected:
+            return [o for o in context.selected_objects if o.type == "MESH"]
+        obj = _object(context, self.object_name, context.active_object)
+        return [obj] if obj is not None else []
+
+    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        """From the UI: confirm first when a target already carries a meshmark key."""
+        try:
+            warning = "; ".join(filter(None, map(api.existing_mark, self._targets(context))))
+        except Exception:  # noqa: BLE001 - execute() reports it
+            warning = ""
+        if warning:
+            return context.window_manager.invoke_confirm(
+                self, event, title="Already watermarked", message=warning,
+                confirm_text="Embed Again", icon="WARNING")
+        return self.execute(context)
+
     def _embed_selected(self, context: bpy.types.Context) -> set[str]:
         """``all_selected``: every selected mesh object, one key each (one undo step: one
         operator call)."""
         try:
-            objects = [o for o in context.selected_objects if o.type == "MESH"]
+            objects = self._targets(context)
+            warnings = [w for w in map(api.existing_mark, objects) if w]
             key_path = _setting(self, context, "key_path")
             key_dir = self.key_dir or (str(Path(api.resolve_path(key_path)).parent)
                                        if key_path else ("//" if bpy.data.filepath else ""))
@@ -148,6 +170,8 @@ class MESHMARK_OT_embed(Operator):
         except Exception as exc:  # noqa: BLE001 - every failure becomes a report
             return _report_failure(self, exc, "embed")
         context.scene.meshmark.result_valid = False
+        for warning in warnings:
+            self.report({"WARNING"}, warning)
         self.report({"INFO"}, f"Watermarked {len(results)} objects "
                               f"({', '.join(r.object_name for r in results)}); keys in "
                               f"{Path(results[0].key_path).parent}")
@@ -159,6 +183,7 @@ class MESHMARK_OT_embed(Operator):
         try:
             obj = _object(context, self.object_name, context.active_object)
             meshdata.check_mesh_object(obj)
+            warning = api.existing_mark(obj)  # before the key property is replaced
             key_path = _setting(self, context, "key_path") or api.default_key_path(obj)
             with _Progress(context.window_manager) as progress:
                 result = api.embed_object(obj, key_path=key_path, progress=progress,
@@ -169,103 +194,19 @@ class MESHMARK_OT_embed(Operator):
         settings.result_valid = False
         if not settings.key_path:
             settings.key_path = result.key_path
+        if warning:
+            self.report({"WARNING"}, warning)
+        budget = "" if result.mrms is None else f", MRMS {result.mrms:.4g} %"
         self.report(
             {"INFO"},
-            f"Watermarked '{result.object_name}' ({result.bits} bits, max move "
-            f"{result.max_displacement:.3g}); key: {result.key_path}; "
-            f"original: {result.original_path}",
+            f"Watermarked '{result.object_name}' ({result.bits} bits, strength "
+            f"{result.strength:.3g}{budget}, max move {result.max_displacement:.3g}); "
+            f"key: {result.key_path}; original: {result.original_path}",
         )
         return {"FINISHED"}
 
 
-class MESHMARK_OT_verify(Operator):
-    """Check whether the suspect mesh carries the watermark of the key"""
-
-    bl_idname = "meshmark.verify"
-    bl_label = "Verify Watermark"
-    bl_options = {"REGISTER"}
-
-    __annotations__ = {
-        **verify_properties(),
-        "key_path": embed_properties()["key_path"],
-        "original_object_name": StringProperty(
-            name="Original Object", default="",
-            description="Name of the unwatermarked original object (overrides the "
-                        "panel's original)",
-        ),
-        "suspect_object_name": StringProperty(
-            name="Suspect", default="",
-            description="Name of the object to check (empty: the panel's suspect, "
-                        "else the active object)",
-        ),
-    }
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return context.scene is not None
-
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        settings = context.scene.meshmark
-        settings.result_valid = False
-        try:
-            suspect = _object(context, self.suspect_object_name,
-                              settings.suspect_object or context.active_object)
-            meshdata.check_mesh_object(suspect, "suspect object")
-            original_object = None
-            original_path = ""
-            if self.original_object_name:
-                original_object = _object(context, self.original_object_name, None)
-            else:
-                source = _setting(self, context, "original_source")
-                if source == "OBJECT":
-                    original_object = settings.original_object
-                    if original_object is None:
-                        raise meshdata.not_usable("Choose the original object")
-                elif source == "FILE":
-                    original_path = _setting(self, context, "original_path")
-                    if not original_path:
-                        raise meshdata.not_usable("Choose the original file")
-            if original_object is not None and original_object == suspect:
-                raise meshdata.not_usable("The original and the suspect are the same object")
-            with _Progress(context.window_manager) as progress:
-                res = api.verify_object(
-                    suspect,
-                    key_path=_setting(self, context, "key_path"),
-                    original_object=original_object,
-                    original_path=original_path,
-                    threshold=(_setting(self, context, "threshold")
-                               if _setting(self, context, "use_paper_threshold") else None),
-                    max_false_positive=_setting(self, context, "max_false_positive"),
-                    progress=progress,
-                )
-        except Exception as exc:  # noqa: BLE001 - every failure becomes a report
-            return _report_failure(self, exc, "verify")
-        store_result(settings, res, suspect.name)
-        self.report({"INFO"} if res.present else {"WARNING"}, settings.result_summary)
-        return {"FINISHED"}
-
-
-def store_result(settings: bpy.types.PropertyGroup, res, suspect_name: str) -> None:
-    """Copy a ``VerifyResult`` into the scene settings for the Verify panel."""
-    settings.result_valid = True
-    settings.result_present = bool(res.present)
-    corr = float(res.correlation)
-    settings.result_correlation = corr if math.isfinite(corr) else 0.0
-    settings.result_bits = int(res.bits)
-    settings.result_bit_errors = int(res.bit_errors)
-    settings.result_fpp = format_probability(res.false_positive_probability)
-    settings.result_message = res.message or ""
-    verdict = "PRESENT" if res.present else "ABSENT"
-    text = (f"Watermark {verdict} in '{suspect_name}': false-alarm probability "
-            f"{format_probability(res.false_alarm_probability)} ({res.decision_rule}), "
-            f"correlation {corr:.3f}, {int(res.bit_errors)}/{int(res.bits)} "
-            f"bit errors, binomial false-positive probability {settings.result_fpp}")
-    if res.message:
-        text += f", message '{res.message}'"
-    settings.result_summary = text
-
-
-CLASSES = (MESHMARK_OT_embed, MESHMARK_OT_verify)
+CLASSES = (MESHMARK_OT_embed,)
 
 
 def register() -> None:

@@ -6,6 +6,7 @@ from bpy.types import Panel
 from . import api
 
 CATEGORY = "Watermark"
+ROW_ICONS = {"PRESENT": "CHECKMARK", "ABSENT": "CANCEL", "FAILED": "ERROR"}
 
 
 class _WatermarkPanel:
@@ -34,7 +35,12 @@ class MESHMARK_PT_embed(_WatermarkPanel, Panel):
         else:
             col.prop(settings, "bits")
         col.prop(settings, "seed")
-        col.prop(settings, "strength")
+        col.prop(settings, "use_max_mrms")
+        sub = col.column()
+        sub.enabled = not settings.use_max_mrms
+        sub.prop(settings, "strength")
+        if settings.use_max_mrms:
+            col.prop(settings, "max_mrms")
         col.prop(settings, "patch_size")
         col.prop(settings, "key_path")
         col.prop(settings, "overwrite")
@@ -51,8 +57,17 @@ class MESHMARK_PT_embed(_WatermarkPanel, Panel):
             op.all_selected = True
         if obj is None or obj.type != "MESH":
             layout.label(text="Select a mesh object", icon="INFO")
-        elif obj.get(api.PROP_KEY):
-            layout.label(text="Already watermarked", icon="CHECKMARK")
+            return
+        warning = api.existing_mark(obj)
+        if warning:
+            box = layout.box()
+            box.alert = True
+            box.label(text="Already watermarked: embedding again", icon="ERROR")
+            box.label(text="adds a second watermark over the first")
+            shown = api.has_heat_map(obj)  # a toggle: pressed while the map is shown
+            op = layout.operator("meshmark.heat_map", text="Heat Map", icon="COLOR",
+                                 depress=shown)
+            op.show = not shown
 
 
 class MESHMARK_PT_embed_advanced(_WatermarkPanel, Panel):
@@ -103,7 +118,17 @@ class MESHMARK_PT_verify(_WatermarkPanel, Panel):
         row = layout.row()
         row.scale_y = 1.4
         row.operator("meshmark.verify", icon="VIEWZOOM")
+        selected = [o for o in context.selected_objects if o.type == "MESH"]
+        if len(selected) > 1:
+            op = layout.operator("meshmark.verify", icon="VIEWZOOM",
+                                 text=f"Verify All {len(selected)} Selected")
+            op.all_selected = True
+        layout.operator("meshmark.save_report", icon="FILE_TEXT", text="Save Report…")
 
+        if len(settings.result_rows):
+            box = layout.box()
+            for item in settings.result_rows:
+                box.label(text=item.short, icon=ROW_ICONS[item.state])
         if not settings.result_valid:
             return
         box = layout.box()

@@ -4,6 +4,7 @@ the operators, so a panel setting and an operator argument always mean the same.
 import bpy
 from bpy.props import (
     BoolProperty,
+    CollectionProperty,
     EnumProperty,
     FloatProperty,
     IntProperty,
@@ -48,10 +49,27 @@ def embed_properties() -> dict:
                         "Set one only to reproduce an embedding",
         ),
         "strength": FloatProperty(
-            name="Strength", default=0.0, min=0.0, soft_max=0.01,
-            max=DEFAULTS.STRENGTH_RANGE[1], precision=5,
-            description="Watermark amplitude; 0 uses meshmark's default. Higher survives "
-                        "more attacks but moves vertices more",
+            name="Strength", default=DEFAULTS.DEFAULT_STRENGTH,
+            min=DEFAULTS.STRENGTH_RANGE[0], soft_max=0.01, max=DEFAULTS.STRENGTH_RANGE[1],
+            precision=5, step=0.01,
+            description="Watermark amplitude as a fraction of the bounding-box diagonal "
+                        f"(meshmark's default {DEFAULTS.DEFAULT_STRENGTH:g}). Higher "
+                        "survives more attacks but moves vertices more",
+        ),
+        "use_max_mrms": BoolProperty(
+            name="MRMS Budget", default=False,
+            description="Instead of the strength: the strongest watermark whose MRMS "
+                        "(surface distance to the original) stays within Max MRMS, as the "
+                        "command line's --max-mrms (takes a few surface-distance "
+                        "measurements)",
+        ),
+        "max_mrms": FloatProperty(
+            name="Max MRMS %", default=DEFAULTS.SUGGESTED_MAX_MRMS,
+            min=DEFAULTS.MAX_MRMS_RANGE[0], max=DEFAULTS.MAX_MRMS_RANGE[1], precision=4,
+            step=0.1,
+            description="Distortion budget: MRMS in percent of the bounding-box diagonal "
+                        f"(default {DEFAULTS.SUGGESTED_MAX_MRMS:g} %, about what the default "
+                        "strength gives)",
         ),
         "patch_size": IntProperty(
             name="Patch Size", default=DEFAULTS.DEFAULT_PATCH_SIZE,
@@ -130,6 +148,28 @@ def _is_mesh(_self: "MeshmarkSettings", obj: bpy.types.Object) -> bool:
     return obj.type == "MESH"
 
 
+ROW_STATES = [
+    ("PRESENT", "Present", "The watermark is present"),
+    ("ABSENT", "Absent", "The watermark is absent"),
+    ("FAILED", "Failed", "The object could not be verified"),
+]
+
+
+class MeshmarkResultRow(PropertyGroup):
+    """One suspect of the last *Verify All Selected*."""
+
+    __annotations__ = {
+        "object_name": StringProperty(name="Object", default="",
+                                      description="The suspect object"),
+        "state": EnumProperty(name="State", items=ROW_STATES, default="FAILED",
+                              description="Verdict, or why there is none"),
+        "text": StringProperty(name="Result", default="",
+                               description="The verdict line, or the error"),
+        "short": StringProperty(name="Short Result", default="",
+                                description="The verdict in a few words, for the panel"),
+    }
+
+
 class MeshmarkSettings(PropertyGroup):
     """Panel settings and the last verification result, stored on the scene."""
 
@@ -177,10 +217,14 @@ class MeshmarkSettings(PropertyGroup):
         "result_summary": StringProperty(
             name="Summary", default="", description="One-line summary of the last verification",
         ),
+        "result_rows": CollectionProperty(
+            type=MeshmarkResultRow, name="Results",
+            description="One row per suspect of the last Verify All Selected",
+        ),
     }
 
 
-CLASSES = (MeshmarkSettings,)
+CLASSES = (MeshmarkResultRow, MeshmarkSettings)
 
 
 def register() -> None:
