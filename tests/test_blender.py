@@ -23,6 +23,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
 SCRIPT = ROOT / "tests" / "blender_scripts" / "run_case.py"
+PARITY = ROOT / "tests" / "blender_scripts" / "parity_cases.py"
 sys.path.insert(0, str(ROOT))
 
 from blender_addon import build  # noqa: E402
@@ -35,9 +36,9 @@ needs_bpy = pytest.mark.skipif(not HAS_BPY, reason="the bpy wheel is not install
 
 
 def run_case(case: str, out: Path, *args: str, env: dict[str, str] | None = None,
-             timeout: int = 600) -> dict[str, Any]:
+             timeout: int = 600, script: Path = SCRIPT) -> dict[str, Any]:
     """Run one headless Blender scenario in its own process; return its result JSON."""
-    proc = subprocess.run([sys.executable, str(SCRIPT), case, str(out), *args],
+    proc = subprocess.run([sys.executable, str(script), case, str(out), *args],
                           capture_output=True, text=True, timeout=timeout,
                           env={**os.environ, **(env or {})})
     assert proc.returncode == 0, f"{case} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
@@ -134,9 +135,10 @@ def test_bundled_core_copy_imports_as_a_subpackage(tmp_path: Path) -> None:
             "assert m.__file__.startswith(sys.argv[1]), m.__file__; "
             "assert m.embed and m.verify and m.Key; "
             "import importlib.util as u; "
-            "assert u.find_spec('ext.vendor.meshmark.evaluation') is None; "
+            "import ext.vendor.meshmark.report as r, ext.vendor.meshmark.evaluation.msdm2; "
             "assert u.find_spec('ext.vendor.meshmark.registry') is None; "
-            "assert u.find_spec('ext.vendor.meshmark.report') is None")
+            "from pathlib import Path; "
+            "assert (Path(r.__file__).parent / 'templates' / 'report.html.j2').is_file()")
     proc = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True,
                           text=True, cwd=tmp_path, timeout=120)
     assert proc.returncode == 0, proc.stderr
@@ -162,6 +164,37 @@ def test_staged_manifest_lists_platforms_and_wheels_but_never_numpy(tmp_path: Pa
     assert not any("numpy" in w for w in manifest["wheels"])
     assert (src / "vendor" / "meshmark" / "__init__.py").is_file()
     assert not (src / "build.py").exists()
+
+
+def test_bundled_wheels_carry_every_runtime_dependency_but_numpy() -> None:
+    """Blender installs wheels without resolving dependencies: the pinned set must be
+    closed under the packages' own requirements (read from this environment)."""
+    from importlib import metadata
+
+    from packaging.requirements import Requirement
+
+    pinned = {build._normalized(n) for n in build.PINNED}
+    assert {"jinja2", "markupsafe", "matplotlib", "pillow"} <= pinned
+    for name in build.PINNED:
+        try:
+            requires = metadata.requires(name) or []
+        except metadata.PackageNotFoundError:
+            pytest.skip(f"{name} is not installed here")
+        for text in requires:
+            req = Requirement(text)
+            if req.marker is None or any(req.marker.evaluate({"extra": "", "python_version": v})
+                                         for v in ("3.11", "3.13")):
+                assert build._normalized(req.name) in pinned | {"numpy"}, (name, text)
+
+
+def test_wheel_names_match_their_python_and_pure_wheels_serve_all() -> None:
+    m = build._wheel_matches
+    assert m("jinja2-3.1.6-py3-none-any.whl", "jinja2", "3.1.6", "3.13")
+    assert m("python_dateutil-4.0.0-py2.py3-none-any.whl", "python-dateutil", "4.0.0", "3.11")
+    assert m("scipy-1.17.1-cp311-cp311-win_amd64.whl", "scipy", "1.17.1", "3.11")
+    assert not m("scipy-1.17.1-cp313-cp313-win_amd64.whl", "scipy", "1.17.1", "3.11")
+    assert not m("scipy-1.17.0-cp311-cp311-win_amd64.whl", "scipy", "1.17.1", "3.11")
+    assert build.LEFT_OUT == ("registry",) and "operators_verify.py" in build.ADDON_FILES
 
 
 # ------------------------------------------------------------------- headless bpy
@@ -192,6 +225,8 @@ def test_addon_registers_operators_panels_and_scene_settings(registered) -> None
     r = registered
     assert r["has_embed"] and r["has_verify"] and r["scene_settings"]
     assert r["embed_options"] == ["REGISTER", "UNDO"]
+    assert r["operators"] == ["meshmark.embed", "meshmark.verify", "meshmark.save_report",
+                              "meshmark.heat_map"]
     assert all(r["panels_registered"])
     for idname, (space, region, category, _parent) in r["panels"].items():
         assert (space, region, category) == ("VIEW_3D", "UI", "Watermark"), idname
@@ -349,6 +384,142 @@ def test_failed_embed_changes_nothing_and_prints_no_traceback(bad) -> None:
     assert "Traceback" not in bad["_stderr"]
 
 
+# ------------------------------------------------- issues 14 and 15 (Blender parity)
+
+
+def parity(case: str, out: Path) -> dict[str, Any]:
+    return run_case(case, out, script=PARITY)
+
+
+def labels(log: list) -> list[str]:
+    return [e[1] for e in log if e[0] == "label"]
+
+
+@needs_bpy
+def test_verify_all_selected_gives_one_row_per_object_and_a_failure_is_a_row(
+        tmp_path: Path) -> None:
+    r = parity("verify_selected", tmp_path)
+    assert r["op"]["error"] is None, r["op"]
+    states = {row["object"]: row["state"] for row in r["rows"]}
+    assert states == {"Marked": "PRESENT", "Noisy": "PRESENT", "Clean": "ABSENT",
+                      "Faceless": "FAILED"}  # the selected empty is no suspect
+    failed = next(row for row in r["rows"] if row["state"] == "FAILED")
+    assert "no faces" in failed["text"]
+    assert not r["single_valid"]
+    shown = labels(r["panel"])
+    assert all(row["short"] in shown for row in r["rows"])
+    for name in states:  # one report line each, and the summary
+        assert any(f"'{name}'" in line for line in r["_stdout"].splitlines()), name
+    assert "Verified 4 objects: 2 present, 1 absent, 1 failed" in r["_stdout"]
+    assert r["single"]["error"] is None and r["rows_after_single"] == 0
+    assert r["single_verdict"]["present"]
+
+
+@needs_bpy
+def test_verify_reads_the_evaluated_suspect_and_embed_still_refuses_modifiers(
+        tmp_path: Path) -> None:
+    r = parity("evaluated", tmp_path)
+    assert r["plain"]["error"] is None and not r["plain_verdict"]["present"]
+    assert r["snapped"]["error"] is None, r["snapped"]
+    assert r["snapped_verdict"]["present"] and r["data_unchanged"]
+    assert r["subsurf"]["error"] is None, r["subsurf"]  # verified, not refused
+    assert "unapplied modifiers" in (r["embed_with_modifier"]["error"] or "")
+
+
+@needs_bpy
+def test_save_report_writes_the_cli_report_and_says_when_it_cannot(tmp_path: Path) -> None:
+    r = parity("report", tmp_path)
+    assert r["save"]["error"] is None, r["save"]
+    html = r["html"]
+    assert html.lstrip().lower().startswith("<!doctype html") and "data:image/png;base64," in html
+    assert r["key_sha256"] in html  # the record: SHA-256 of the key file
+    assert "http://" not in html and "https://" not in html  # self-contained
+    assert r["verdict"]["present"]
+    assert "already exists" in (r["again"]["error"] or "")
+    assert r["overwrite"]["error"] is None
+    err = r["unavailable"]["error"] or ""
+    assert "Save Report needs jinja2 and matplotlib" in err and err.count("\n") <= 1
+    assert not r["unavailable_wrote"]
+
+
+@needs_bpy
+def test_panel_shows_the_default_strength_and_embeds_within_an_mrms_budget(
+        tmp_path: Path) -> None:
+    r = parity("budget", tmp_path)
+    default_strength, suggested = r["defaults"]
+    assert r["strength_default"] == pytest.approx(default_strength, rel=1e-6)
+    assert r["strength_min"] > 0 and f"{default_strength:g}" in r["strength_tooltip"]
+    assert r["max_mrms_default"] == pytest.approx(suggested, rel=1e-6)
+    assert ["prop", "max_mrms"] in r["panel"] and ["prop", "use_max_mrms"] in r["panel"]
+    assert r["embed"]["error"] is None, r["embed"]
+    assert 0.0097 <= r["mrms"] <= 0.01 * 1.001
+    assert r["strength"] != pytest.approx(r["strength_default_key"])
+    assert r["strength_default_key"] == pytest.approx(default_strength)
+    assert "MRMS" in r["_stdout"]
+    assert r["both"] and "not both" in r["both"]
+
+
+@needs_bpy
+def test_marking_an_already_marked_object_warns_in_panel_confirm_and_report(
+        tmp_path: Path) -> None:
+    r = parity("existing", tmp_path)
+    assert r["invoke_fresh"] == ["EXECUTED"] and r["confirm_fresh"] == []
+    assert not any("Already watermarked" in t for t in labels(r["panel_fresh"]))
+    assert any("Already watermarked" in t for t in labels(r["panel_marked"]))
+    assert r["invoke_marked"] == ["RUNNING_MODAL"]
+    assert len(r["confirm_marked"]) == 1
+    assert "already carries a meshmark watermark" in r["confirm_marked"][0]["message"]
+    assert r["again"]["error"] is None
+    assert "Warning: 'Marked' already carries a meshmark watermark" in r["_stdout"]
+
+
+@needs_bpy
+def test_heat_map_toggle_writes_the_displacement_as_a_colour_attribute(tmp_path: Path) -> None:
+    r = parity("heat", tmp_path)
+    assert r["show"]["error"] is None, r["show"]
+    assert r["attribute"] == ["FLOAT_COLOR", "POINT"] and r["active"]
+    assert r["rank_correlation"] > 0.95  # brighter where the mark moved the vertex more
+    low, high = r["colour_range"]
+    assert low < 0.1 < 1.5 < high
+    assert r["positions_unchanged"] and set(r["shading"]) <= {"VERTEX"}  # "Attribute"
+    assert ["operator", "meshmark.heat_map"] in r["panel_shown"]
+    assert r["hide"]["error"] is None and not r["attribute_after_hide"]
+    assert "needs the marked mesh itself" in (r["other_mesh"]["error"] or "")
+    assert "carries no meshmark key" in (r["no_original"]["error"] or "")
+
+
+def _documented_signature(doc: str, name: str) -> list[list[Any]]:
+    import ast
+    import re
+
+    m = re.search(rf"`{name}\((.*?)\)(?: -> [^`]*)?`", doc, re.S)
+    assert m, f"docs/BLENDER.md does not document {name}(...)"
+    out = []
+    for part in (p.strip() for p in " ".join(m.group(1).split()).split(",")):
+        if part in ("*", ""):
+            continue
+        arg, _, default = part.partition("=")
+        out.append([arg, repr(ast.literal_eval(default)) if default else None])
+    return out
+
+
+@needs_bpy
+def test_docs_document_the_api_signatures_and_operator_arguments(tmp_path: Path) -> None:
+    import re
+
+    r = parity("signatures", tmp_path)
+    doc = (ROOT / "docs" / "BLENDER.md").read_text()
+    for name, params in r["api"].items():
+        assert _documented_signature(doc, name) == params, name
+    for idname, props in r["operators"].items():
+        m = re.search(rf"`{re.escape(idname)}` arguments: (.*?)\.\n", doc, re.S)
+        assert m, f"docs/BLENDER.md does not list the arguments of {idname}"
+        assert sorted(re.findall(r"`(\w+)`", m.group(1))) == props, idname
+    for setting, default in r["settings_defaults"].items():
+        word = "on" if default else "off"
+        assert re.search(rf"\| `{setting}` \| {word} \|", doc), (setting, word)
+
+
 # ------------------------------------------------------------------------- interop
 
 
@@ -410,13 +581,19 @@ def test_built_linux_zip_installs_enables_and_embeds_with_its_bundled_core(
     assert [z.name for z in zips] == ["meshmark-0.1.0-linux_x64.zip"]
     home = tmp_path / "home"
     home.mkdir()
-    r = run_case("installed", tmp_path / "out", str(zips[0]), env={"HOME": str(home)})
+    r = run_case("installed", tmp_path / "out", str(zips[0]), env={"HOME": str(home)},
+                 script=PARITY)
     assert r["install"]["error"] is None
     assert r["enabled"] and r["loaded"]
     assert r["extensions_dir"].startswith(str(home))
-    assert {"scipy", "pymetis"} <= set(r["wheels_installed"])
+    assert {"scipy", "pymetis", "jinja2", "markupsafe", "matplotlib", "PIL", "contourpy",
+            "kiwisolver"} <= set(r["wheels_installed"])
     assert "numpy" not in r["wheels_installed"]
     assert r["core_source"] == "bundled"
     assert r["core_file"].startswith(str(home))
     assert r["embed"]["error"] is None and r["moved_max"] > 0
     assert r["present"]["present"]
+    assert r["report"]["error"] is None and r["report_written"], r["report"]
+    libraries = r["report_libraries"]  # the bundled wheels import on their own
+    assert len(libraries) == 2 and all(p.startswith(str(home)) for p in libraries), libraries
+    assert r["heat"]["error"] is None, r["heat"]

@@ -144,12 +144,17 @@ def read_obj_vertices(path: Path) -> np.ndarray:
 
 def case_register(out: Path, args: list[str]) -> dict[str, Any]:
     addon = register_from_repo()
-    from blender_addon import operators, panels, props
+    from blender_addon import operators, operators_verify, panels, props
 
     settings_rna = props.MeshmarkSettings.bl_rna
     missing_tooltips = [p.identifier for p in settings_rna.properties
                         if p.identifier != "rna_type" and not p.description]
-    for cls in operators.CLASSES:
+    for cls in operators.CLASSES + operators_verify.CLASSES + (props.MeshmarkResultRow,):
+        if issubclass(cls, bpy.types.PropertyGroup):  # a property group: its properties
+            missing_tooltips += [f"{cls.__name__}.{p.identifier}" for p in
+                                 cls.bl_rna.properties
+                                 if p.identifier != "rna_type" and not p.description]
+            continue
         module, _, name = cls.bl_idname.partition(".")
         op_rna = getattr(getattr(bpy.ops, module), name).get_rna_type()
         missing_tooltips += [f"{cls.bl_idname}.{p.identifier}" for p in op_rna.properties
@@ -158,6 +163,8 @@ def case_register(out: Path, args: list[str]) -> dict[str, Any]:
         "has_embed": hasattr(bpy.types, "MESHMARK_OT_embed"),
         "has_verify": hasattr(bpy.types, "MESHMARK_OT_verify"),
         "embed_options": sorted(operators.MESHMARK_OT_embed.bl_options),
+        "operators": [c.bl_idname for c in operators.CLASSES + operators_verify.CLASSES
+                      if hasattr(bpy.types, c.__name__)],
         "scene_settings": hasattr(bpy.context.scene, "meshmark"),
         "panels": {c.bl_idname: [c.bl_space_type, c.bl_region_type, c.bl_category,
                                  getattr(c, "bl_parent_id", "")] for c in panels.CLASSES},
@@ -568,40 +575,6 @@ def case_bad(out: Path, args: list[str]) -> dict[str, Any]:
     V_good = positions(monkey)
     res["key_exists_again"] = call_op(bpy.ops.meshmark.embed, key_path=str(good))
     res["key_exists_unchanged"] = bool(np.array_equal(positions(monkey), V_good))
-    return res
-
-
-def case_installed(out: Path, args: list[str]) -> dict[str, Any]:
-    """Install the built zip into the (temporary) user repository, enable, run."""
-    import addon_utils
-
-    zip_path = args[0]
-    res: dict[str, Any] = {}
-    res["install"] = call_op(bpy.ops.extensions.package_install_files, filepath=zip_path,
-                             repo="user_default", enable_on_install=True)
-    module = "bl_ext.user_default.meshmark"
-    res["enabled"] = module in bpy.context.preferences.addons
-    res["loaded"] = addon_utils.check(module)[1]
-    ext_dir = Path(bpy.utils.user_resource("EXTENSIONS"))
-    res["extensions_dir"] = str(ext_dir)
-    site = sorted(ext_dir.glob(".local/lib/python*/site-packages"))
-    res["wheel_site"] = [str(p) for p in site]
-    res["wheels_installed"] = sorted(p.name for s in site for p in s.iterdir()
-                                     if p.is_dir() and not p.name.endswith("-info"))
-    bpy.ops.mesh.primitive_monkey_add()
-    obj = bpy.context.active_object
-    V0 = positions(obj)
-    key = out / "installed.key.json"
-    res["embed"] = call_op(bpy.ops.meshmark.embed, key_path=str(key), patch_size=300)
-    res["moved_max"] = float(np.abs(positions(obj) - V0).max())
-    res["verify"] = call_op(bpy.ops.meshmark.verify, key_path=str(key))
-    res["present"] = verdict(bpy.context.scene.meshmark)
-    import importlib
-
-    loader = importlib.import_module(module + ".core_loader")
-    res["core_source"] = loader.CORE_SOURCE
-    res["core_file"] = loader.load_core().__file__
-    res["addon_file"] = importlib.import_module(module).__file__
     return res
 
 
