@@ -43,11 +43,12 @@ DEFAULT_CACHE = HERE / "wheels"
 DEFAULT_STAGE = ROOT / "build" / "blender_extension"
 DEFAULT_DIST = ROOT / "dist"
 
-#: Pinned so every platform zip carries the same versions (all exist for cp311 and cp313).
-#: scipy and pymetis (which imports typing_extensions) for the library; jinja2, matplotlib and every runtime dependency of
-#: theirs (Blender installs wheels without resolving dependencies: the list must be
-#: closed, which tests/test_blender.py checks against the packages' metadata) for the
-#: report (``meshmark.report``: Save Report). numpy is Blender's own, never bundled.
+#: Pinned so every platform zip carries the same versions (all exist for cp311 and cp313):
+#: scipy and pymetis (which imports typing_extensions) for the library; jinja2,
+#: matplotlib and every runtime dependency of theirs for the report (``meshmark.report``:
+#: Save Report). Blender installs wheels without resolving dependencies, so the list must
+#: be closed (tests/test_blender.py checks it against the packages' metadata). numpy is
+#: Blender's own, never bundled.
 PINNED = {
     "scipy": "1.17.1", "pymetis": "2025.2.2", "typing-extensions": "4.16.0",
     "jinja2": "3.1.6", "markupsafe": "3.0.4",

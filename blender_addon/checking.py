@@ -1,6 +1,6 @@
 """Verification for Blender objects: one suspect (``verify_object``, optionally with the
 HTML report of ``meshmark verify --report``) or several (``verify_objects``, one row
-each). The suspect is read as shown: modifiers applied on the fly."""
+each). The suspect is read with its modifiers applied on the fly."""
 
 from __future__ import annotations
 
@@ -87,7 +87,8 @@ def verify_object(suspect: bpy.types.Object, *, key_path: str = "",
 
     Present when the false-alarm probability is at most ``max_false_positive``; with a
     ``threshold``, by the paper's rule (bit correlation at least ``threshold``).
-    The suspect is read as shown (modifiers and shape keys applied, ``evaluated_get``).
+    The suspect is read with its modifiers applied (``meshdata.evaluated_arrays``:
+    ``evaluated_get``, shape keys at their rest pose).
     Returns the core's ``meshmark.VerifyResult`` (``present``, ``correlation``,
     ``bit_errors``, ``false_positive_probability``, ``message``, ...). An empty
     ``key_path`` falls back to the key recorded on the suspect at embedding.

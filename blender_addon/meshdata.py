@@ -6,7 +6,7 @@ seen as Blender triangulates them, without changing the mesh.
 Writing: only vertex positions (``foreach_set("co")``), plus the same displacement on
 every shape key, so polygons, UVs, vertex groups, materials and shape-key offsets stay
 exactly as they were; the heat map's colour attribute is the one other write.
-A suspect is read as shown (``evaluated_arrays``: modifiers applied on the fly).
+A suspect is read with its modifiers applied on the fly (``evaluated_arrays``).
 """
 
 from __future__ import annotations
@@ -78,18 +78,33 @@ def object_to_arrays(obj: bpy.types.Object, role: str = "object") -> tuple[np.nd
 def evaluated_arrays(obj: bpy.types.Object, role: str = "object",
                      depsgraph: bpy.types.Depsgraph | None = None
                      ) -> tuple[np.ndarray, np.ndarray]:
-    """``(V, F)`` of the object as it is shown: modifiers and shape keys applied
-    (``evaluated_get`` on the depsgraph, then ``to_mesh``), local coordinates."""
-    check_mesh_object(obj, role, allow_modifiers=True)
-    deps = depsgraph if depsgraph is not None else bpy.context.evaluated_depsgraph_get()
-    evaluated = obj.evaluated_get(deps)
-    mesh = evaluated.to_mesh()
-    try:
-        if len(mesh.vertices) == 0 or len(mesh.polygons) == 0:
-            raise not_usable(f"'{obj.name}' has no faces once its modifiers are applied")
+    """``(V, F)`` of the object as its modifiers make it, local coordinates.
+
+    Without modifiers: the mesh data itself (exact, :func:`mesh_to_arrays`). With them:
+    the depsgraph's evaluated mesh (``evaluated_get``, then ``to_mesh``), at the rest
+    pose of its shape keys (only the reference key shown while it is evaluated, then put
+    back): the mark is in every shape key, and a pose would be a deformation to undo.
+    """
+    mesh = check_mesh_object(obj, role, allow_modifiers=True)
+    if not len(obj.modifiers):
         return mesh_to_arrays(mesh)
+    saved = None
+    if mesh.shape_keys is not None:
+        saved = (obj.show_only_shape_key, obj.active_shape_key_index)
+        obj.show_only_shape_key, obj.active_shape_key_index = True, 0
+    try:
+        deps = depsgraph if depsgraph is not None else bpy.context.evaluated_depsgraph_get()
+        evaluated = obj.evaluated_get(deps)
+        data = evaluated.to_mesh()
+        try:
+            if len(data.vertices) == 0 or len(data.polygons) == 0:
+                raise not_usable(f"'{obj.name}' has no faces once its modifiers are applied")
+            return mesh_to_arrays(data)
+        finally:
+            evaluated.to_mesh_clear()
     finally:
-        evaluated.to_mesh_clear()
+        if saved is not None:
+            obj.show_only_shape_key, obj.active_shape_key_index = saved
 
 
 def set_point_colors(mesh: bpy.types.Mesh, name: str, rgba: np.ndarray) -> None:
@@ -136,6 +151,9 @@ def set_positions(mesh: bpy.types.Mesh, V: np.ndarray) -> None:
             block.data.foreach_set(
                 "co", (buf.astype(np.float64) + delta.ravel()).astype(np.float32)
             )
+        # foreach_set tags nothing: without this the depsgraph keeps evaluating the old
+        # shape keys, and the evaluated mesh (what verification reads) is stale
+        keys.update_tag()
     mesh.update()
 
 

@@ -420,10 +420,12 @@ def test_verify_reads_the_evaluated_suspect_and_embed_still_refuses_modifiers(
         tmp_path: Path) -> None:
     r = parity("evaluated", tmp_path)
     assert r["plain"]["error"] is None and not r["plain_verdict"]["present"]
-    assert r["snapped"]["error"] is None, r["snapped"]
-    assert r["snapped_verdict"]["present"] and r["data_unchanged"]
+    assert r["snapped"]["error"] is None and r["snapped_verdict"]["present"], r["snapped"]
+    assert r["data_unchanged"]
     assert r["subsurf"]["error"] is None, r["subsurf"]  # verified, not refused
     assert "unapplied modifiers" in (r["embed_with_modifier"]["error"] or "")
+    assert r["posed"]["error"] is None and r["posed_verdict"]["present"], r["posed"]
+    assert r["posed_after"] == r["posed_before"] and r["posed_before"][2][1] > 0  # smiling
 
 
 @needs_bpy
@@ -466,8 +468,7 @@ def test_marking_an_already_marked_object_warns_in_panel_confirm_and_report(
     assert r["invoke_fresh"] == ["EXECUTED"] and r["confirm_fresh"] == []
     assert not any("Already watermarked" in t for t in labels(r["panel_fresh"]))
     assert any("Already watermarked" in t for t in labels(r["panel_marked"]))
-    assert r["invoke_marked"] == ["RUNNING_MODAL"]
-    assert len(r["confirm_marked"]) == 1
+    assert r["invoke_marked"] == ["RUNNING_MODAL"] and len(r["confirm_marked"]) == 1
     assert "already carries a meshmark watermark" in r["confirm_marked"][0]["message"]
     assert r["again"]["error"] is None
     assert "Warning: 'Marked' already carries a meshmark watermark" in r["_stdout"]

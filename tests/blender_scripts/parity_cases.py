@@ -137,6 +137,19 @@ def case_evaluated(out: Path, args: list[str]) -> dict[str, Any]:
                              key_path=str(key))
     res["embed_with_modifier"] = call_op(bpy.ops.meshmark.embed, object_name=marked.name,
                                          key_path=str(out / "again.json"), overwrite=True)
+    # shape keys in a smiling pose and a modifier: read at the rest pose, state put back
+    posed = make_suzanne(subdivisions=1)
+    posed_key = out / "posed.json"
+    res["posed_embed"] = call_op(bpy.ops.meshmark.embed, object_name=posed.name,
+                                 key_path=str(posed_key), patch_size=300)
+    posed.modifiers.new("Sub0", "SUBSURF").levels = 0  # a modifier that changes nothing
+    state = lambda: [posed.show_only_shape_key, posed.active_shape_key_index,  # noqa: E731
+                     [k.value for k in posed.data.shape_keys.key_blocks]]
+    res["posed_before"] = state()
+    res["posed"] = call_op(bpy.ops.meshmark.verify, suspect_object_name=posed.name,
+                           key_path=str(posed_key))
+    res["posed_verdict"] = verdict(s)
+    res["posed_after"] = state()
     return res
 
 
