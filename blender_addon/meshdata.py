@@ -5,7 +5,8 @@ loop triangles (``loop_triangles.foreach_get("vertices")``), so quads and n-gons
 seen as Blender triangulates them, without changing the mesh.
 Writing: only vertex positions (``foreach_set("co")``), plus the same displacement on
 every shape key, so polygons, UVs, vertex groups, materials and shape-key offsets stay
-exactly as they were.
+exactly as they were; the heat map's colour attribute is the one other write.
+A suspect is read with its modifiers applied on the fly (``evaluated_arrays``).
 """
 
 from __future__ import annotations
@@ -23,12 +24,14 @@ def not_usable(message: str) -> Exception:
     return core_module("errors").InputError(message)
 
 
-def check_mesh_object(obj: bpy.types.Object | None, role: str = "object") -> bpy.types.Mesh:
+def check_mesh_object(obj: bpy.types.Object | None, role: str = "object", *,
+                      allow_modifiers: bool = False) -> bpy.types.Mesh:
     """Return ``obj.data`` if ``obj`` is a mesh object meshmark can work on, else raise.
 
     Refuses: no object, a non-mesh object, an object in Edit Mode (its mesh data is
     stale until Edit Mode is left), unapplied modifiers (the visible shape is not the
-    mesh data), and an empty mesh.
+    mesh data; unless ``allow_modifiers``: a suspect is read evaluated, see
+    :func:`evaluated_arrays`), and an empty mesh.
     """
     if obj is None:
         raise not_usable(f"No {role}: select a mesh object")
@@ -36,7 +39,7 @@ def check_mesh_object(obj: bpy.types.Object | None, role: str = "object") -> bpy
         raise not_usable(f"'{obj.name}' is a {obj.type.lower()} object, not a mesh")
     if obj.mode == "EDIT" or (obj.data is not None and obj.data.is_editmode):
         raise not_usable(f"'{obj.name}' is in Edit Mode: switch to Object Mode first")
-    if len(obj.modifiers):
+    if len(obj.modifiers) and not allow_modifiers:
         names = ", ".join(m.name for m in obj.modifiers)
         raise not_usable(
             f"'{obj.name}' has unapplied modifiers ({names}): apply or remove them first"
@@ -72,6 +75,62 @@ def object_to_arrays(obj: bpy.types.Object, role: str = "object") -> tuple[np.nd
     return mesh_to_arrays(check_mesh_object(obj, role))
 
 
+def evaluated_arrays(obj: bpy.types.Object, role: str = "object",
+                     depsgraph: bpy.types.Depsgraph | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """``(V, F)`` of the object as its modifiers make it, local coordinates.
+
+    Without modifiers: the mesh data itself (exact, :func:`mesh_to_arrays`). With them:
+    the depsgraph's evaluated mesh (``evaluated_get``, then ``to_mesh``), at the rest
+    pose of its shape keys (only the reference key shown while it is evaluated, then put
+    back): the mark is in every shape key, and a pose would be a deformation to undo.
+    """
+    mesh = check_mesh_object(obj, role, allow_modifiers=True)
+    if not len(obj.modifiers):
+        return mesh_to_arrays(mesh)
+    saved = None
+    if mesh.shape_keys is not None:
+        saved = (obj.show_only_shape_key, obj.active_shape_key_index)
+        obj.show_only_shape_key, obj.active_shape_key_index = True, 0
+    try:
+        deps = depsgraph if depsgraph is not None else bpy.context.evaluated_depsgraph_get()
+        evaluated = obj.evaluated_get(deps)
+        data = evaluated.to_mesh()
+        try:
+            if len(data.vertices) == 0 or len(data.polygons) == 0:
+                raise not_usable(f"'{obj.name}' has no faces once its modifiers are applied")
+            return mesh_to_arrays(data)
+        finally:
+            evaluated.to_mesh_clear()
+    finally:
+        if saved is not None:
+            obj.show_only_shape_key, obj.active_shape_key_index = saved
+
+
+def set_point_colors(mesh: bpy.types.Mesh, name: str, rgba: np.ndarray) -> None:
+    """Write (m, 4) linear RGBA as the float colour attribute ``name`` on the vertices
+    (replacing one of that name) and make it the active colour, as the viewport's
+    *Attribute* colour shows it."""
+    rgba = np.asarray(rgba, dtype=np.float32).reshape(-1, 4)
+    if len(rgba) != len(mesh.vertices):
+        raise ValueError(f"expected {len(mesh.vertices)} colours, got {len(rgba)}")
+    remove_attribute(mesh, name)
+    attr = mesh.color_attributes.new(name=name, type="FLOAT_COLOR", domain="POINT")
+    attr.data.foreach_set("color", rgba.ravel())
+    mesh.color_attributes.active_color = attr
+    mesh.update()
+
+
+def remove_attribute(mesh: bpy.types.Mesh, name: str) -> bool:
+    """Remove the colour attribute ``name``; False when there was none."""
+    attr = mesh.color_attributes.get(name)
+    if attr is None:
+        return False
+    mesh.color_attributes.remove(attr)
+    mesh.update()
+    return True
+
+
 def set_positions(mesh: bpy.types.Mesh, V: np.ndarray) -> None:
     """Write new vertex positions (m, 3) back; shape keys get the same displacement.
 
@@ -92,6 +151,9 @@ def set_positions(mesh: bpy.types.Mesh, V: np.ndarray) -> None:
             block.data.foreach_set(
                 "co", (buf.astype(np.float64) + delta.ravel()).astype(np.float32)
             )
+        # foreach_set tags nothing: without this the depsgraph keeps evaluating the old
+        # shape keys, and the evaluated mesh (what verification reads) is stale
+        keys.update_tag()
     mesh.update()
 
 
