@@ -82,7 +82,8 @@ def verify_object(suspect: bpy.types.Object, *, key_path: str = "",
                   original_path: str = "", threshold: float | None = None,
                   max_false_positive: float = DEFAULTS.DEFAULT_MAX_FALSE_POSITIVE,
                   report_path: str = "", overwrite_report: bool = False,
-                  progress: Progress | None = None) -> Any:
+                  progress: Progress | None = None,
+                  solved: dict[tuple[str, str], Any] | None = None) -> Any:
     """Check whether ``suspect`` carries the watermark of ``key_path``.
 
     Present when the false-alarm probability is at most ``max_false_positive``; with a
@@ -95,6 +96,8 @@ def verify_object(suspect: bpy.types.Object, *, key_path: str = "",
     ``report_path``: also write the HTML report of ``meshmark verify --report``
     (``meshmark.report.report_from_verify``; an existing file needs
     ``overwrite_report``); checked before the verification runs.
+    ``solved``: the original's band bases already solved, by (key file, original), shared
+    by the suspects of one ``verify_objects`` call (``meshmark.bases_cache``).
     """
     core = load_core()
     meshdata.check_mesh_object(suspect, "suspect object", allow_modifiers=True)
@@ -116,9 +119,17 @@ def verify_object(suspect: bpy.types.Object, *, key_path: str = "",
                                     original_path=original_path)
     V_s, F_s = meshdata.evaluated_arrays(suspect, "suspect object")
     key = core.Key.load(key_file)
+    bases = None
+    if solved is not None:  # the original's eigen-solves once for several suspects
+        memo = (str(Path(key_file).resolve()), where)
+        if memo not in solved:
+            solved[memo] = core_module("bases_cache").original_bases(V_o, F_o, key,
+                                                                     progress=progress)
+        bases = solved[memo]
     result = core.verify(V_o, F_o, V_s, F_s, key,
                          threshold=None if threshold is None else float(threshold),
-                         max_false_positive=float(max_false_positive), progress=progress)
+                         max_false_positive=float(max_false_positive), progress=progress,
+                         bases=bases)
     if report_file:
         original_file = None  # hashed in the report's record when it is a file
         if original_path:
@@ -142,6 +153,7 @@ def verify_objects(suspects: list[bpy.types.Object], *, key_path: str = "",
     suspect that cannot be verified is a row with its ``error`` (an unexpected
     exception: ``internal error: ...``), never the end of the others."""
     rows: list[VerifyRow] = []
+    solved: dict[tuple[str, str], Any] = {}  # one solve per (key, original)
     user_errors = (OSError, CoreUnavailableError, *core_error_types())
     for i, suspect in enumerate(suspects):
         step = None if progress is None else (
@@ -151,7 +163,7 @@ def verify_objects(suspects: list[bpy.types.Object], *, key_path: str = "",
             rows.append(VerifyRow(name, result=verify_object(
                 suspect, key_path=key_path, original_object=original_object,
                 original_path=original_path, threshold=threshold,
-                max_false_positive=max_false_positive, progress=step)))
+                max_false_positive=max_false_positive, progress=step, solved=solved)))
         except user_errors as exc:
             rows.append(VerifyRow(name, error=str(exc)))
         except Exception as exc:  # noqa: BLE001 - a bug on one suspect is still its row
