@@ -119,9 +119,10 @@ def read(model: Model, tag: str, Vs: np.ndarray, Fs: np.ndarray
          ) -> tuple[list[SlotReadings], dict[str, Any]]:
     """Slot readings of the suspect with key ``tag``'s frame (what ``verify`` computes)."""
     key, frame = model.keys[tag], model.frames[tag]
-    V_hat, missing, info = align_suspect(model.V, model.F, V_suspect=Vs, F_suspect=Fs)
+    V_hat, missing, info, resampled = align_suspect(model.V, model.F, V_suspect=Vs,
+                                                    F_suspect=Fs)
     rd = slot_readings(get_scheme(key.scheme), key, model.V, model.F, V_hat, missing, frame,
-                       tangential=info.get("method") != "icp+remesh")
+                       tangential=resampled is None, resampled=resampled)
     return rd, info
 
 

@@ -113,19 +113,28 @@ def compensated_field(V0: np.ndarray, direction: np.ndarray, V_hat: np.ndarray,
     s = np.where(rows, ((V_hat - V0) * direction).sum(axis=1), 0.0)
     if untouched:
         return s, rows.copy()  # nothing attacked: no vertex is an outlier
+    r = np.zeros(len(V0))
     X = field_regressors(V0, direction, filters)[rows]
+    r[rows], keep = fit_residual(s[rows], X)
+    inliers = np.zeros(len(V0), dtype=bool)
+    inliers[np.flatnonzero(rows)[keep]] = True
+    return r, inliers
+
+
+def fit_residual(s: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Residual (n,) of observations s (n,) after the least-squares fit on regressors
+    X (n, K), and the inliers (n,) bool: a second fit leaves out the rows beyond
+    ``TRIM_SIGMAS`` robust deviations of the first one's residual."""
     scale = np.linalg.norm(X, axis=0)
     scale[scale == 0] = 1.0
     X = X / scale
-    coef, *_ = np.linalg.lstsq(X, s[rows], rcond=None)
-    r = np.zeros(len(V0))
-    r[rows] = s[rows] - X @ coef
-    inliers = _inliers(r, rows)
-    keep = inliers[rows]
+    coef, *_ = np.linalg.lstsq(X, s, rcond=None)
+    r = s - X @ coef
+    keep = _inliers(r, np.ones(len(s), dtype=bool))
     if keep.sum() > X.shape[1] and not keep.all():
-        coef, *_ = np.linalg.lstsq(X[keep], s[rows][keep], rcond=None)
-        r[rows] = s[rows] - X @ coef
-    return r, inliers
+        coef, *_ = np.linalg.lstsq(X[keep], s[keep], rcond=None)
+        r = s - X @ coef
+    return r, keep
 
 
 def _inliers(r: np.ndarray, rows: np.ndarray) -> np.ndarray:

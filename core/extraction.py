@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from .compensation import compensated_field, host_filters, is_untouched
 from .key import Key
@@ -88,12 +89,17 @@ class SlotReadings:
 
 
 def slot_readings(sch: Scheme, key: Key, V0: np.ndarray, F0: np.ndarray, V_hat: np.ndarray,
-                  missing: np.ndarray, frame: SpectralFrame, tangential: bool = False
+                  missing: np.ndarray, frame: SpectralFrame, tangential: bool = False, *,
+                  resampled: tuple[np.ndarray, np.ndarray] | None = None
                   ) -> list[SlotReadings]:
     """Per-channel slot readings of the suspect V_hat (m, 3) aligned on the original.
 
     tangential: the suspect's vertices correspond to the original's (no remeshing), so a
     ``meshmark`` key's tangential channel is read too (second entry).
+    resampled: the registered suspect (V (n, 3), F (u, 3)) when V_hat came from
+    normal-ray remeshing: a ``meshmark`` key is then also read at the suspect's own
+    vertices (``vertex_readings``, last entry), where its surface is known exactly
+    rather than through its facets.
     The key enters through its partition (``frame``), α, adaptive factors and tangent
     axis only — never through its chips, permutation or bits.
     """
@@ -115,6 +121,10 @@ def slot_readings(sch: Scheme, key: Key, V0: np.ndarray, F0: np.ndarray, V_hat: 
             field_t, reliable_t = compensated_field(V0, tau, V_hat, rows_t, filters,
                                                     untouched=untouched)
             channels.append(Channel(field_t, ~reliable_t, key.tangent, w))
+        out = [_read_channel(sch, key, frame, ch) for ch in channels]
+        if resampled is not None:
+            out.append(vertex_readings(key, V0, F0, *resampled, frame, filters))
+        return out
     else:
         # the paper: w = Bᵀ(V̂ − V)/α averaged over x, y and z
         channels = [Channel(((V_hat - V0) * direction).sum(axis=1) / 3.0, missing)]
@@ -148,15 +158,16 @@ def despread(readings: list[SlotReadings], layout: SlotLayout, k: int) -> np.nda
 
 
 def extract_soft(sch: Scheme, key: Key, V0: np.ndarray, F0: np.ndarray, V_hat: np.ndarray,
-                 missing: np.ndarray, frame: SpectralFrame, tangential: bool = False
-                 ) -> np.ndarray:
+                 missing: np.ndarray, frame: SpectralFrame, tangential: bool = False, *,
+                 resampled: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """(k,) soft bit estimates: per bit, the mean despread band response (units of α).
 
     tangential: the suspect's vertices correspond to the original's (no remeshing), so a
     ``meshmark`` key's tangential channel is read too and combined with the normal one,
     each weighted by its inverse noise variance.
     """
-    readings = slot_readings(sch, key, V0, F0, V_hat, missing, frame, tangential)
+    readings = slot_readings(sch, key, V0, F0, V_hat, missing, frame, tangential,
+                             resampled=resampled)
     layout = slot_layout(sch, [b.B.shape[1] for b in frame.bases], key.bits, key.seed)
     return despread(readings, layout, key.bits)
 
@@ -254,3 +265,84 @@ def _read_channel(sch: Scheme, key: Key, frame: SpectralFrame, ch: Channel) -> S
         amplitude[slots] = a * ch.gain
     var = sq / dof if dof > 0 else np.inf
     return SlotReadings(value, vote, amplitude, var, ch.gain)
+
+
+# Suspect-vertex channel (a resampled suspect: ``vertex_readings``).
+# Suspect vertices farther than this many of the original's mean edge lengths from the
+# original surface are not read (the bound of normal-ray remeshing, for the same reason).
+VERTEX_MAX_DISTANCE = 4.0
+# Ridge of the per-sub-mesh least squares, relative to the mean diagonal of ΦᵀΦ: the
+# band functions sampled at fewer suspect vertices than slots (a 90 % simplification)
+# are rank-deficient, and even well-sampled ones are far from orthogonal.
+VERTEX_RIDGE = 0.1
+# Sub-meshes with fewer suspect vertices than this fraction of their slots carry no vote.
+VERTEX_MIN_ROWS = 0.5
+
+
+def vertex_readings(key: Key, V0: np.ndarray, F0: np.ndarray, V_suspect: np.ndarray,
+                    F_suspect: np.ndarray, frame: SpectralFrame,
+                    filters: list[np.ndarray]) -> SlotReadings:
+    """Slot readings of a resampled suspect, read at its own vertices.
+
+    V_suspect (n, 3), F_suspect (u, 3): the suspect registered onto the original (any
+    connectivity). Each suspect vertex q_j is located on the original surface (closest
+    point p_j, face and barycentric weights β_j, ``alignment.closest``), its normal
+    offset d_j = n(p_j)·(q_j − p_j) is what the mark and the attack moved there, and the
+    fields of the original's vertices enter as their barycentric interpolation M at the
+    p_j: the compensation regressors (d ≈ M X c, trimmed as in ``fit_residual``), then
+    per sub-mesh the band, d − M X c ≈ Φ_p x_p with Φ_p = M[:, sub-mesh p] B_p, by ridge
+    least squares. Unlike normal-ray remeshing this reads no flat facet of the suspect
+    (a facet cuts a chord through the curved original: an error of the suspect's edge
+    length squared times the curvature, at the scale of the band).
+
+    Nothing depends on the key's chips, permutation or bits (``SlotReadings``). vote
+    = the mean diagonal of Φ_pᵀΦ_p: the inverse noise variance of a coefficient, per
+    unit of row variance, as vote is for the other channels.
+    """
+    from .alignment.closest import closest_points
+    from .alignment.remesh import mean_edge_length
+    from .compensation import field_regressors, fit_residual
+
+    Vs = np.asarray(V_suspect, dtype=np.float64)
+    used = np.flatnonzero(np.bincount(np.asarray(F_suspect).ravel(), minlength=len(Vs)) > 0)
+    q = Vs[used]
+    face, bary, p = closest_points(V0, F0, q)
+    corners = F0[face]  # (n, 3) original vertices of each point's face
+    n = (bary[:, :, None] * frame.normals[corners]).sum(axis=1)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    d = ((q - p) * n).sum(axis=1)
+    ok = np.linalg.norm(q - p, axis=1) <= VERTEX_MAX_DISTANCE * mean_edge_length(V0, F0)
+    corners, bary, d = corners[ok], bary[ok], d[ok]
+    rows = np.repeat(np.arange(len(d)), 3)
+    M = sp.csr_matrix((bary.ravel(), (rows, corners.ravel())), shape=(len(d), len(V0)))
+    e = d
+    if filters:
+        e, keep = fit_residual(d, M @ field_regressors(V0, frame.normals, filters))
+        corners, bary, e = corners[keep], bary[keep], e[keep]
+    owner = frame.labels[corners[np.arange(len(e)), np.argmax(bary, axis=1)]]
+    S = sum(b.B.shape[1] for b in frame.bases)
+    value, vote, amplitude = np.zeros(S), np.zeros(S), np.zeros(S)
+    local = np.full(len(V0), -1)
+    sq, dof, start = 0.0, 0, 0
+    for q_, (verts, basis) in enumerate(zip(frame.vertices, frame.bases, strict=True)):
+        r = basis.B.shape[1]
+        slots = slice(start, start + r)
+        start += r
+        J = np.flatnonzero(owner == q_)
+        if len(J) < VERTEX_MIN_ROWS * r:
+            continue
+        local[verts] = np.arange(len(verts))
+        li = local[corners[J]]  # (nJ, 3), -1 = a corner in another sub-mesh
+        Phi = (np.where(li >= 0, bary[J], 0.0)[:, :, None]
+               * basis.B[np.maximum(li, 0)]).sum(axis=1)
+        local[verts] = -1
+        G = Phi.T @ Phi
+        g = float(np.trace(G)) / r
+        x = np.linalg.solve(G + VERTEX_RIDGE * g * np.eye(r), Phi.T @ e[J])
+        res = e[J] - Phi @ x
+        sq += float(res @ res)
+        dof += max(len(J) - r, 0)
+        a = key.alpha * (1.0 if key.adaptive is None else key.adaptive[q_])
+        value[slots], vote[slots], amplitude[slots] = x / a, g, a
+    var = sq / dof if dof > 0 else np.inf
+    return SlotReadings(value, vote, amplitude, var, 1.0)

@@ -127,11 +127,12 @@ def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray
             f"the key's (first: sub-mesh {int(bad[0])}): wrong original, or a numerical "
             "library that disagrees with the one used at embedding"
         )
-    V_hat, missing, reg_info = align_suspect(V0, F0, V_suspect=Vs, F_suspect=Fs, info=info)
+    V_hat, missing, reg_info, resampled = align_suspect(V0, F0, V_suspect=Vs, F_suspect=Fs,
+                                                        info=info)
     # normal-ray remeshing places vertices on the original's normal lines: nothing
     # tangential survives it, so the tangential channel is read only with a correspondence
     readings = slot_readings(sch, key, V0, F0, V_hat, missing, frame,
-                             tangential=reg_info.get("method") != "icp+remesh")
+                             tangential=resampled is None, resampled=resampled)
     layout = slot_layout(sch, [b.B.shape[1] for b in frame.bases], key.bits, key.seed)
     soft = despread(readings, layout, key.bits)
     det = detect(np.where(soft >= 0, 1, -1), key.watermark,
@@ -174,27 +175,31 @@ def verify(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.ndarray
 
 def align_suspect(V0: np.ndarray, F0: np.ndarray, *, V_suspect: np.ndarray,
                   F_suspect: np.ndarray, info: MeshInfo | None = None
-                  ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
-    """Bring the suspect onto the original's vertices: (V_hat (m,3), missing (m,), info).
+                  ) -> tuple[np.ndarray, np.ndarray, dict[str, Any],
+                             tuple[np.ndarray, np.ndarray] | None]:
+    """Bring the suspect onto the original's vertices.
 
-    Same connectivity (only positions attacked): the vertex correspondence is known, so
-    the pose is undone in closed form and V_hat is the suspect's own vertices. Otherwise
-    register (ICP with scale, affine for anisotropic), then recover the correspondence of
-    a copy made of the original's own faces (re-ordered, cropped, also after smoothing:
-    ``match_vertices``), else remesh by normal ray casting.
+    Returns (V_hat (m, 3), missing (m,), info, resampled): same connectivity (only
+    positions attacked): the vertex correspondence is known, so the pose is undone in
+    closed form and V_hat is the suspect's own vertices. Otherwise register (ICP with
+    scale, affine for anisotropic), then recover the correspondence of a copy made of
+    the original's own faces (re-ordered, cropped, also after smoothing:
+    ``match_vertices``), else remesh by normal ray casting. resampled: in that last
+    case the registered suspect (V (n, 3), F (u, 3)), which ``slot_readings`` also
+    reads at its own vertices; else None (every vertex of the suspect is in V_hat).
     """
     Vs, Fs = V_suspect, F_suspect
     info = MeshInfo(V0, F0) if info is None else info
     if same_faces(F0, F_suspect=Fs, n_original=len(V0), n_suspect=len(Vs)):
         V_hat, pose = undo_pose(V0, info.referenced, V_suspect=Vs)
-        return V_hat, np.zeros(len(V0), dtype=bool), pose
+        return V_hat, np.zeros(len(V0), dtype=bool), pose, None
     reg = register_to(V0, F0, V_suspect=Vs, F_suspect=Fs)
     fit = {"rms": float(reg.rms), "scale": float(reg.scale)}
     matched = match_vertices(V0, F0, V_suspect=reg.V, F_suspect=Fs)
     if matched is not None:
-        return matched[0], matched[1], {"method": "icp+matching", **fit}
+        return matched[0], matched[1], {"method": "icp+matching", **fit}, None
     V_hat, missing = remesh_onto(V0, F0, V_suspect=reg.V, F_suspect=Fs,
                                  normals=info.vertex_normals)
-    return V_hat, missing, {"method": "icp+remesh", **fit}
+    return V_hat, missing, {"method": "icp+remesh", **fit}, (reg.V, Fs)
 
 

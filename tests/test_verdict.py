@@ -99,9 +99,9 @@ def test_calibration_on_2000_negative_reads_of_a_small_mesh():
                 noise(V_b, F, 0.1, 1)]
     lg = []
     for i, (Vs, Fs) in enumerate(suspects):
-        V_hat, missing, info = align_suspect(V, F, V_suspect=Vs, F_suspect=Fs)
+        V_hat, missing, _, resampled = align_suspect(V, F, V_suspect=Vs, F_suspect=Fs)
         rd = slot_readings(sch, key, V, F, V_hat, missing, frame,
-                           tangential=info.get("method") != "icp+remesh")
+                           tangential=resampled is None, resampled=resampled)
         lg.append(_random_key_log10(sch, key, frame, rd, 500, 10_000 + 1000 * i))
     lg = np.concatenate(lg)
     n = len(lg)

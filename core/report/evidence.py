@@ -45,9 +45,9 @@ def soft_readings(V_original: np.ndarray, F_original: np.ndarray, V_suspect: np.
     Vs, Fs = _vm(V_suspect, F_suspect)
     sch = get_scheme(key.scheme)
     frame = spectral_frame(V0, F0, key.labels, sch, key.band)
-    V_hat, missing, info = align_suspect(V0, F0, V_suspect=Vs, F_suspect=Fs)
+    V_hat, missing, info, resampled = align_suspect(V0, F0, V_suspect=Vs, F_suspect=Fs)
     soft = extract_soft(sch, key, V0, F0, V_hat, missing, frame,
-                        tangential=info.get("method") != "icp+remesh")
+                        tangential=resampled is None, resampled=resampled)
     used = referenced_mask(F0, len(V0))
     if info.get("method") == "correspondence":
         s, R, t = umeyama(V0[used], Vs[used])   # suspect ≈ s R x + t

@@ -1,0 +1,95 @@
+"""Reading a resampled suspect at its own vertices (issue 11 part 3).
+
+``meshmark.alignment.closest`` locates points on the original surface;
+``meshmark.extraction.vertex_readings`` reads the band there. The channel must find the
+mark in a re-triangulated marked copy and stay a valid null for any other copy.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+import meshmark
+from meshmark.alignment.closest import _closest_on_triangles, closest_points
+from meshmark.detector import chip_statistic, false_alarm_bound
+from meshmark.evaluation.attacks import noise, sqrt3_subdivision
+from meshmark.extraction import sign_units, slot_amplitudes, slot_readings
+from meshmark.keyed import keyed_signs
+from meshmark.schemes import get_scheme, slot_layout
+from meshmark.verification import align_suspect
+from meshmark.watermark import spectral_frame
+
+from .conftest import grid_mesh
+
+
+def test_closest_point_on_a_triangle_matches_dense_sampling():
+    rng = np.random.default_rng(0)
+    A, B, C = rng.normal(size=(3, 3))
+    P = 2.0 * rng.normal(size=(300, 3))
+    bc = _closest_on_triangles(P, A[None], B[None], C[None])
+    Q = bc @ np.stack([A, B, C])
+    u, v = np.meshgrid(np.linspace(0, 1, 300), np.linspace(0, 1, 300))
+    inside = u + v <= 1
+    S = A + u[inside][:, None] * (B - A) + v[inside][:, None] * (C - A)
+    brute = np.sqrt(((P[:, None] - S[None]) ** 2).sum(-1)).min(axis=1)
+    assert np.abs(np.linalg.norm(P - Q, axis=1) - brute).max() < 1e-3
+    assert bc.min() >= -1e-12 and np.allclose(bc.sum(axis=1), 1.0)
+
+
+def test_closest_points_on_a_grid_are_the_vertical_projections():
+    V, F = grid_mesh(12, seed=1)
+    V[:, 2] = 0.0
+    rng = np.random.default_rng(2)
+    X = np.c_[rng.uniform(0.05, 0.95, (80, 2)), rng.normal(size=80)]
+    face, bary, P = closest_points(V, F, X)
+    assert np.allclose(P[:, :2], X[:, :2]) and np.allclose(P[:, 2], 0.0)
+    assert np.allclose((bary[:, :, None] * V[F[face]]).sum(axis=1), P)
+
+
+def _resampled_readings(V, F, Vs, Fs, key, frame):
+    sch = get_scheme(key.scheme)
+    V_hat, missing, info, resampled = align_suspect(V, F, V_suspect=Vs, F_suspect=Fs)
+    assert info["method"] == "icp+remesh" and resampled is not None
+    return sch, slot_readings(sch, key, V, F, V_hat, missing, frame, tangential=False,
+                              resampled=resampled)
+
+
+def test_a_retriangulated_marked_copy_is_read_at_its_own_vertices():
+    V, F = grid_mesh(30, seed=3)
+    V_w, key = meshmark.embed(V, F, seed=1, patch_size=200, bits=16)
+    frame = spectral_frame(V, F, key.labels, get_scheme(key.scheme), key.band)
+    Vs, Fs = sqrt3_subdivision(V_w, F, None, 0)
+    sch, rd = _resampled_readings(V, F, Vs, Fs, key, frame)
+    assert len(rd) == 2  # normal rays, then the suspect's vertices
+    layout = slot_layout(sch, [b.B.shape[1] for b in frame.bases], key.bits, key.seed)
+    T_vertices = chip_statistic(*sign_units(sch, layout, key.watermark,
+                                            slot_amplitudes([rd[1]])))
+    assert T_vertices > 8.0
+    assert meshmark.verify(V, F, Vs, Fs, key).present
+
+
+def test_vertex_channel_keeps_the_null_calibrated():
+    """Random keys over the readings of unmarked and other-key copies, resampled."""
+    V, F = grid_mesh(30, seed=3)
+    _, key = meshmark.embed(V, F, seed=1, patch_size=200)
+    V_b, _ = meshmark.embed(V, F, seed=2, patch_size=200)
+    frame = spectral_frame(V, F, key.labels, get_scheme(key.scheme), key.band)
+    sizes = [b.B.shape[1] for b in frame.bases]
+    lg = []
+    for Vh in (V, noise(V_b, F, 0.1, 1)[0]):
+        Vs, Fs = sqrt3_subdivision(Vh, F, None, 0)
+        sch, rd = _resampled_readings(V, F, Vs, Fs, key, frame)
+        amps = slot_amplitudes(rd)
+        for i in range(500):
+            seed = 50_000 + i
+            layout = slot_layout(sch, sizes, key.bits, seed)
+            W = keyed_signs(seed, "watermark", key.bits)
+            lg.append(false_alarm_bound(chip_statistic(*sign_units(sch, layout, W,
+                                                                   amps)))[1])
+    lg = np.asarray(lg)
+    for p in (1e-1, 1e-2):
+        frac = float((lg <= math.log10(p)).mean())
+        assert frac <= p + 3.0 * math.sqrt(p * (1 - p) / len(lg)), (p, frac)
+    assert int((lg <= -6.0).sum()) == 0
