@@ -134,7 +134,8 @@ def slot_readings(sch: Scheme, key: Key, V0: np.ndarray, F0: np.ndarray, V_hat: 
 def despread(readings: list[SlotReadings], layout: SlotLayout, k: int) -> np.ndarray:
     """(k,) soft bit estimates: per bit, the mean despread slot reading (units of α).
 
-    Two channels are combined with their inverse noise variances: y_c = x + e_c with
+    The channels (normal, tangential, suspect vertices) are combined with their inverse
+    noise variances: y_c = x + e_c with
     var(e_c) ∝ σ_c² / (gain² w̄_c).
     """
     ok = layout.bit >= 0
