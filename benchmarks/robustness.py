@@ -49,6 +49,8 @@ FP_ATTACKS: list[tuple[str | None, Any]] = [(None, None), ("noise", 0.3),
 #: Attacks whose global eigen-solve is slow on big meshes: computed after the others.
 SLOW_ATTACKS = {"spectral_compression"}
 BUNNY = ("stanford-bunny", "simplification", 70)
+#: The line after which docs/ROBUSTNESS.md is written by hand (kept on every re-write).
+HAND_WRITTEN = "<!-- end of the generated tables; the sections below are written by hand -->"
 
 
 def _names(value: str) -> list[str]:
@@ -229,6 +231,10 @@ def main(argv: list[str] | None = None) -> int:
     text = report(args, version, strength, calib, cells, results, fps, bunny, n1 + n2,
                   time.monotonic() - t0, command.strip())
     args.out.parent.mkdir(parents=True, exist_ok=True)
+    if args.out.exists():  # the sections written by hand follow the generated tables
+        old = args.out.read_text()
+        if HAND_WRITTEN in old:
+            text = text.rstrip("\n") + "\n\n" + old[old.index(HAND_WRITTEN):]
     args.out.write_text(text)
     args.csv.parent.mkdir(parents=True, exist_ok=True)
     recs = [{"kind": "table" if c in cells else ("bunny" if c == bunny else "unwatermarked"),
