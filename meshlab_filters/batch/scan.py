@@ -105,6 +105,21 @@ class ReadBatch:
         while early:
             self._row(early.pop(0), report, progress)
 
+    def _run(self, client: Any, tasks: Iterator[Task],
+             handle: Callable[[Task, dict[str, Any]], Task | None],
+             early: list[dict[str, Any]], report: Report | None, progress: Progress) -> int:
+        """Run ``tasks`` on ``client`` through ``handle``, then the rows that failed before
+        reaching a worker; always close the progress display and the report. Returns the
+        exit code: 0 when every item was processed, 2 when any failed."""
+        try:
+            run(client, tasks, handle)
+            self._drain(early, report, progress)
+        finally:
+            progress.close()
+            if report is not None:
+                report.close()
+        return 2 if self.counts[FAILED] else 0
+
     # ---------------------------------------------------------------- scan
     def scan(self, client: Any, suspects: Sequence[Source], registry: str | None,
              max_candidates: int = MAX_CANDIDATES) -> int:
@@ -163,14 +178,7 @@ class ReadBatch:
                 self._row(result, report, progress)
                 return None
 
-            try:
-                run(client, tasks(), handle)
-                self._drain(early, report, progress)
-            finally:
-                progress.close()
-                if report is not None:
-                    report.close()
-        return 2 if self.counts[FAILED] else 0
+            return self._run(client, tasks(), handle, early, report, progress)
 
     # ---------------------------------------------------------------- verify
     def verify(self, client: Any, manifest: Path,
@@ -211,14 +219,7 @@ class ReadBatch:
             result["original"] = task.context["original"]
             self._row(result, report, progress)
 
-        try:
-            run(client, tasks(), handle)
-            self._drain(early, report, progress)
-        finally:
-            progress.close()
-            if report is not None:
-                report.close()
-        return 2 if self.counts[FAILED] else 0
+        return self._run(client, tasks(), handle, early, report, progress)
 
 
 def _candidates(reg: Any, descriptor: Any) -> dict[str, Any]:
