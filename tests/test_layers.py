@@ -35,7 +35,8 @@ MAY_IMPORT = {
 
 #: Third-party packages each layer may import (the standard library is always allowed).
 THIRD_PARTY = {
-    "library": {"numpy", "scipy", "pymetis", "threadpoolctl", "pygltflib"},
+    # pxr (usd-core) only in meshmark.formats.usd_child, a script run in a child process
+    "library": {"numpy", "scipy", "pymetis", "threadpoolctl", "pygltflib", "pxr"},
     "evaluation": {"numpy", "scipy"},
     "registry": {"numpy", "scipy"},
     "report": {"numpy", "matplotlib", "jinja2"},

@@ -11,6 +11,9 @@ normal seams), and whose ``F`` holds the faces, polygons fan-triangulated.
   scene, node transforms applied, seam copies welded — the view a suspect is verified
   in. A glTF is marked and written back mesh by mesh by its own use case
   (``meshmark.usecases_gltf``), which keeps everything but the positions.
+* USD (``.usd``, ``.usda``, ``.usdc``, ``.usdz``; ``usd``, through the optional usd-core in a
+  child process): read only — every drawn Mesh prim in the world frame, welded, the
+  same view as a glTF suspect. Never written (``check_writable``).
 * OBJ, OFF (ASCII) and PLY (ASCII, binary little/big endian, ``face`` and ``tristrips``
   elements) are parsed here with numpy (``obj``, ``off``, ``ply``). pymeshlab 2025.7 reads
   the 20 shared meshes with the right counts and exact float64 values, but it was
@@ -65,7 +68,7 @@ import numpy as np
 
 from ..errors import MeshError
 from ..files import FileSet, Writer
-from . import gltf, obj, off, ply
+from . import gltf, obj, off, ply, usd
 from .common import (
     MAX_FILE_BYTES,
     BinaryPlyLayout,
@@ -87,7 +90,9 @@ __all__ = [
     "Fallback",
     "LoadedMesh",
     "NATIVE_FORMATS",
+    "READ_ONLY_FORMATS",
     "SCENE_FORMATS",
+    "check_writable",
     "is_scene",
     "load_mesh",
     "mesh_writer",
@@ -107,6 +112,9 @@ class Format:
     verifying the file itself goes through its own use case
     (``meshmark.usecases_gltf.embed_gltf`` / ``verify_gltf``), which front ends pick by
     this flag.
+
+    ``to_bytes`` None without ``scene`` (USD): read only — the whole stage as one welded
+    world-frame mesh, like a glTF suspect; never written (:func:`check_writable`).
     """
 
     read: Callable[[bytes, Path], LoadedMesh]
@@ -122,9 +130,14 @@ FORMATS: dict[str, Format] = {
     "ply": Format(ply.read, ply.to_bytes),
     "glb": Format(gltf.read_for_table, None, scene=True),
     "gltf": Format(gltf.read_for_table, None, scene=True),
+    # USD: read only (to verify a suspect, or as an original marked into another format)
+    **{ext: Format(usd.read, None) for ext in usd.USD_EXTENSIONS},
 }
 NATIVE_FORMATS = tuple(FORMATS)
 SCENE_FORMATS = tuple(ext for ext, fmt in FORMATS.items() if fmt.scene)
+#: Formats read but never written (``Format.to_bytes`` None and not a scene).
+READ_ONLY_FORMATS = tuple(ext for ext, fmt in FORMATS.items()
+                          if fmt.to_bytes is None and not fmt.scene)
 
 
 def is_scene(path: str | os.PathLike) -> bool:
@@ -191,6 +204,17 @@ def load_mesh(path: str | os.PathLike, *, fallback: Fallback | None = None,
     return mesh
 
 
+def check_writable(out_path: str | os.PathLike) -> None:
+    """Raise MeshError now when meshmark never writes ``out_path``'s format (USD), so a
+    command can refuse before the work. Other formats are checked by the writers."""
+    p = Path(out_path)
+    ext = ext_of(p)
+    if ext in READ_ONLY_FORMATS:
+        raise MeshError(f"cannot write {p}: meshmark reads .{ext} files (to verify them, or "
+                        "to mark them into another format) but does not write them; write "
+                        "OBJ, PLY or OFF instead")
+
+
 def mesh_writer(V: np.ndarray, F: np.ndarray, out_path: str | os.PathLike, *,
                 fallback: Fallback | None = None) -> Writer:
     """The writer of a triangle mesh file; the format is ``out_path``'s extension.
@@ -208,7 +232,8 @@ def mesh_writer(V: np.ndarray, F: np.ndarray, out_path: str | os.PathLike, *,
     if fmt is not None and fmt.scene:
         raise MeshError(f"cannot write {p} from a mesh: a .{ext} file is written only as a "
                         f"marked copy of a .{ext} input (meshmark embed IN.{ext} OUT.{ext})")
-    if fmt is not None:
+    check_writable(p)
+    if fmt is not None and fmt.to_bytes is not None:
         data = fmt.to_bytes(V, F)
         return lambda tmp: tmp.write_bytes(data)
     if fallback is None:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from meshlab_filters.attacks import ALL_ATTACKS, ATTACK_LEVELS, parse_level, run_attack
 from meshlab_filters.cli.options import parse_seed
+from meshmark import formats
 from meshmark.errors import MeshmarkError
 
 
@@ -62,6 +63,7 @@ def handler(args: argparse.Namespace) -> int:
         raise MeshmarkError(f"{out} already exists; use --force to overwrite it")
     if str(out.parent) not in ("", ".") and not out.parent.is_dir():
         raise MeshmarkError(f"cannot write {out}: folder {out.parent} does not exist")
+    formats.check_writable(out)  # USD is read, never written: refuse before the work
 
     from meshlab_filters.io import load_mesh, save_mesh
 

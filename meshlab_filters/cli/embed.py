@@ -24,14 +24,16 @@ from meshmark.files import check_target
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("embed", help="watermark a mesh and write its secret key")
-    p.add_argument("original", help="mesh to watermark: OBJ, OFF, PLY, glTF (.gltf/.glb), or "
-                                    "any format pymeshlab reads")
+    p.add_argument("original", help="mesh to watermark: OBJ, OFF, PLY, glTF (.gltf/.glb), "
+                                    "USD (.usd/.usda/.usdc/.usdz, read only; needs usd-core), "
+                                    "or any format pymeshlab reads")
     p.add_argument("output", help="watermarked mesh to write; the format is OUTPUT's "
                                   "extension. Same extension as ORIGINAL: the original file "
                                   "with only its positions changed (quads, UVs, materials, "
                                   "glTF nodes kept); another extension: a plain triangle mesh "
                                   "in that format (e.g. OFF in, binary PLY out). A .gltf/.glb "
-                                  "is written only as .gltf/.glb respectively")
+                                  "is written only as .gltf/.glb respectively; USD is never "
+                                  "written")
     p.add_argument("--key", required=True, help="secret key file to write (JSON)")
     p.add_argument("--seed", type=parse_seed, default=None,
                    help="secret seed (default: a fresh random one, stored in the key)")
@@ -112,6 +114,7 @@ def cmd_embed(args: argparse.Namespace) -> int:
     targets = [out, key_path] + ([Path(args.preview)] if args.preview else [])
     for target in targets:  # before reading the mesh
         check_target(target, force=args.force, protect=[src])
+    formats.check_writable(out)  # a read-only format (USD) fails before the work
     if args.preview:
         from meshmark.report import require
 
