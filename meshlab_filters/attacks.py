@@ -230,8 +230,9 @@ ATTACK_LEVELS: dict[str, list[Any]] = {
 
 
 def attack_names() -> list[str]:
-    """Sorted names accepted by :func:`run_attack`."""
-    return sorted(ALL_ATTACKS)
+    """Every name :func:`run_attack` accepts, in the order ``meshmark attack list`` shows
+    them (the one source of both that listing and the unknown-name error)."""
+    return list(ALL_ATTACKS)
 
 
 def _spec(name: str) -> AttackSpec:

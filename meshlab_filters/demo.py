@@ -29,7 +29,7 @@ DEMO_ATTACKS: tuple[tuple[str, object], ...] = (
 
 
 def cow_path() -> Path:
-    """The cow (2,903 vertices, the paper's) that the pymeshlab wheel ships."""
+    """The cow (the paper's) that the pymeshlab wheel ships."""
     return Path(pymeshlab.__file__).parent / "tests" / "sample_meshes" / "cow.obj"
 
 
@@ -85,24 +85,24 @@ def run_demo(out: str | None = None, seed: int = 2009) -> int:
         print(f"{label:<28} {r.correlation:7.3f} {verdict:>8} {r.bit_errors:>4}/{r.bits:<2} "
               f"{_probability(r):>14} {d} {g}")
         if r.present != expected:
-            print(f"{'':<28} ^ not the expected verdict: {_why(r, expected)}")
+            print(f"{'':<28} ^ not the expected verdict: {why_unexpected(r, expected, len(V))}")
     print(f"{len(rows) - wrong}/{len(rows)} verdicts as expected "
           "(present for the watermarked copies, absent for the others); "
           "docs/ROBUSTNESS.md has the full table on the shared models")
     return 0
 
 
-def _probability(r) -> str:
+def _probability(r: meshmark.VerifyResult) -> str:
     """The verdict's false-alarm probability; below float range, from its log10."""
     p = r.false_alarm_probability
     return f"{p:.2e}" if p > 0 else f"1e{r.log10_false_alarm:.0f}"
 
 
-def _why(r, expected: bool) -> str:
-    """A sentence on a verdict that is not the expected one."""
+def why_unexpected(r: meshmark.VerifyResult, expected: bool, n_vertices: int) -> str:
+    """A sentence on a verdict that is not the expected one (printed under its row)."""
     if expected:
-        return (f"the attack destroyed too much of the mark for this 2,904-vertex model "
-                f"(statistic {r.statistic:.2f}; present needs a false-alarm probability "
+        return (f"the attack destroyed too much of the mark for this {n_vertices:,}-vertex "
+                f"model (statistic {r.statistic:.2f}; present needs a false-alarm probability "
                 f"≤ {r.max_false_positive:g}); docs/ROBUSTNESS.md lists the known "
                 "shortfalls")
     return (f"an unmarked copy read present (probability {_probability(r)}): this should "

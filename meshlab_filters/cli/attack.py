@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from meshlab_filters.attacks import ALL_ATTACKS, ATTACK_LEVELS, parse_level, run_attack
 from meshlab_filters.cli.options import parse_seed
 from meshmark import formats
 from meshmark.errors import MeshmarkError
@@ -38,10 +37,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _listing() -> str:
+    """One line per attack, for exactly the names an unknown-name error lists."""
+    from meshlab_filters.attacks import ALL_ATTACKS, attack_names
+
     lines = []
-    for name, levels in ATTACK_LEVELS.items():
+    for name in attack_names():
         spec = ALL_ATTACKS[name]
-        shown = ", ".join("–" if x is None else str(x) for x in levels)
+        shown = ", ".join("–" if x is None else str(x) for x in spec.levels)
         lines.append(f"{name:22s} {spec.unit:38s} {shown}   ({spec.description})")
     return "\n".join(lines)
 
@@ -53,6 +55,9 @@ def handler(args: argparse.Namespace) -> int:
         return 0
     if args.input is None or args.output is None:
         raise MeshmarkError("attack needs NAME INPUT OUTPUT")
+    # pymeshlab is imported here, not when the parser is built (``meshmark --help``)
+    from meshlab_filters.attacks import parse_level, run_attack
+
     level = parse_level(args.name, args.level)  # unknown names fail here, before any I/O
     src, out = Path(args.input), Path(args.output)
     if not src.exists():

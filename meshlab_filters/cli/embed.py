@@ -21,19 +21,27 @@ from meshmark import defaults, params
 from meshmark.errors import InputError
 from meshmark.files import check_target
 
+#: What ``embed`` writes (``meshmark.formats.mesh_writer_like``, ``embed_gltf``).
+OUTPUT_HELP = (
+    "watermarked mesh to write. Its format follows OUTPUT's extension, not ORIGINAL's. "
+    "Same extension as an OBJ, OFF or PLY ORIGINAL: the original file with only the vertex "
+    "positions changed (polygons, UVs, normals, colours, comments and a binary PLY's "
+    "float32/float64 storage kept). Another extension: a new triangle mesh with nothing "
+    "but positions and triangles (polygons fan-triangulated) - .obj or .off as text with "
+    "exact float64 coordinates, .ply as binary little-endian PLY with float64 "
+    "coordinates (so OFF in, OUTPUT.ply out gives a binary PLY), any other extension "
+    "(.stl, ...) written by pymeshlab; a format read through pymeshlab (STL, ...) is "
+    "rewritten that way even with the same extension. A .glb ORIGINAL is written only "
+    "as .glb, a .gltf only as .gltf, everything but the positions kept. USD is never "
+    "written")
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("embed", help="watermark a mesh and write its secret key")
     p.add_argument("original", help="mesh to watermark: OBJ, OFF, PLY, glTF (.gltf/.glb), "
                                     "USD (.usd/.usda/.usdc/.usdz, read only; needs usd-core), "
                                     "or any format pymeshlab reads")
-    p.add_argument("output", help="watermarked mesh to write; the format is OUTPUT's "
-                                  "extension. Same extension as ORIGINAL: the original file "
-                                  "with only its positions changed (quads, UVs, materials, "
-                                  "glTF nodes kept); another extension: a plain triangle mesh "
-                                  "in that format (e.g. OFF in, binary PLY out). A .gltf/.glb "
-                                  "is written only as .gltf/.glb respectively; USD is never "
-                                  "written")
+    p.add_argument("output", help=OUTPUT_HELP)
     p.add_argument("--key", required=True, help="secret key file to write (JSON)")
     p.add_argument("--seed", type=parse_seed, default=None,
                    help="secret seed (default: a fresh random one, stored in the key)")
