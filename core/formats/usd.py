@@ -58,8 +58,6 @@ USD_EXTENSIONS = ("usd", "usda", "usdc", "usdz")
 USD_TIMEOUT_S = 120.0
 #: The one line a missing usd-core gives.
 NEEDS_USD_CORE = "reading USD needs usd-core: pip install usd-core"
-#: The child's largest output read back (bytes): beyond any mesh a USD file may hold.
-_MAX_REPLY = 16 * 2**30
 
 
 def usd_core_available() -> bool:
@@ -107,8 +105,6 @@ def read_usd_meshes(path: Path, max_bytes: int) -> tuple[list[dict], dict]:
     if not usd_core_available():
         raise fail(path, NEEDS_USD_CORE)
     reply = _run_child(path, max_bytes)
-    if len(reply) > _MAX_REPLY:  # pragma: no cover - bounded by the file's own size
-        raise fail(path, "the USD reader returned too much data")
     try:
         with np.load(io.BytesIO(reply), allow_pickle=False) as npz:
             manifest = json.loads(npz["manifest"].tobytes().decode())
