@@ -142,7 +142,7 @@ def test_references_inside_the_folder_are_followed_and_others_refused(tmp_path):
         p = (tmp_path / "sub" if name == "up" else tmp_path) / f"{name}.usda"
         p.write_text(f'#usda 1.0\ndef Xform "W" (\n    references = @{asset}@\n)\n{{\n}}\n')
         if ok:
-            assert len(load_mesh(p).V) == 4
+            assert load_mesh(p).F.tolist() == [[0, 1, 2], [0, 2, 3]]
         else:
             with pytest.raises(MeshError, match=f"cannot read mesh .*{name}.usda: it refers"):
                 load_mesh(p)

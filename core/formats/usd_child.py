@@ -77,6 +77,8 @@ def check_dependencies(root: Any, path: Path, max_bytes: int) -> list[Any]:
     while queue:
         layer = queue.pop(0)
         for asset in layer.GetCompositionAssetDependencies():
+            if not asset:
+                continue  # an internal reference (@@ or none): a prim of the same layer
             anchored = layer.ComputeAbsolutePath(asset)
             if any(anchored.startswith(p) for p in packages):
                 pass  # inside a .usdz: bounded by the package itself
