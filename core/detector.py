@@ -18,7 +18,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import binom
 
 from .defaults import DEFAULT_THRESHOLD, RESPONSE_COUNT
 from .keyed import keyed_signs
@@ -61,6 +60,10 @@ def false_positive_probability(extracted: np.ndarray, observed: float) -> float:
     den = np.sqrt((k * k - sx * sx) * (k * k - sy * sy))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+    # imported here: scipy.stats costs about 1.5 s to import, which every command
+    # (``meshmark --version`` included) would otherwise pay when meshmark is imported
+    from scipy.stats import binom
+
     prob = binom.pmf(u, p, 0.5) * binom.pmf(v, k - p, 0.5)
     return float(np.clip(prob[corr >= observed - 1e-9].sum(), 0.0, 1.0))
 
