@@ -266,13 +266,5 @@ def store_rows(settings: bpy.types.PropertyGroup, rows: list) -> list[tuple[str,
 CLASSES = (MESHMARK_OT_verify, MESHMARK_OT_save_report, MESHMARK_OT_heat_map)
 
 
-def register() -> None:
-    """Register the operators."""
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister() -> None:
-    """Unregister the operators."""
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+# Blender's own helper: registers CLASSES in order, unregisters them in reverse
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

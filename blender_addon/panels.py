@@ -147,13 +147,5 @@ class MESHMARK_PT_verify(_WatermarkPanel, Panel):
 CLASSES = (MESHMARK_PT_embed, MESHMARK_PT_embed_advanced, MESHMARK_PT_verify)
 
 
-def register() -> None:
-    """Register the panels."""
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister() -> None:
-    """Unregister the panels."""
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+# Blender's own helper: registers CLASSES in order, unregisters them in reverse
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -24,13 +24,5 @@ class MeshmarkPreferences(AddonPreferences):
 CLASSES = (MeshmarkPreferences,)
 
 
-def register() -> None:
-    """Register the preferences class."""
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister() -> None:
-    """Unregister the preferences class."""
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+# Blender's own helper: registers CLASSES in order, unregisters them in reverse
+register, unregister = bpy.utils.register_classes_factory(CLASSES)
