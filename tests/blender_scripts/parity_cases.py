@@ -27,6 +27,7 @@ from run_case import (  # noqa: E402
     make_suzanne,
     positions,
     register_from_repo,
+    run_cases,
     verdict,
 )
 
@@ -367,13 +368,5 @@ def case_installed(out: Path, args: list[str]) -> dict[str, Any]:
 CASES = {name[5:]: fn for name, fn in globals().items() if name.startswith("case_")}
 
 
-def main() -> int:
-    case, out = sys.argv[1], Path(sys.argv[2])
-    out.mkdir(parents=True, exist_ok=True)
-    result = CASES[case](out, sys.argv[3:])
-    (out / "result.json").write_text(json.dumps(result, indent=1, default=str))
-    return 0
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cases(CASES))

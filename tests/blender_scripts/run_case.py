@@ -578,16 +578,18 @@ def case_bad(out: Path, args: list[str]) -> dict[str, Any]:
     return res
 
 
-CASES = {name[5:]: fn for name, fn in globals().items() if name.startswith("case_")}
-
-
-def main() -> int:
+def run_cases(cases: dict[str, Any]) -> int:
+    """Entry point of a case script: ``script CASE OUT [ARGS...]`` runs ``cases[CASE]``
+    and writes its result dict to OUT/result.json (shared with parity_cases.py)."""
     case, out = sys.argv[1], Path(sys.argv[2])
     out.mkdir(parents=True, exist_ok=True)
-    result = CASES[case](out, sys.argv[3:])
+    result = cases[case](out, sys.argv[3:])
     (out / "result.json").write_text(json.dumps(result, indent=1, default=str))
     return 0
 
 
+CASES = {name[5:]: fn for name, fn in globals().items() if name.startswith("case_")}
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cases(CASES))
