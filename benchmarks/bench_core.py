@@ -23,7 +23,8 @@ Ratios (embed / floor, verify / floor) are taken inside one child, so that a loa
 between children does not enter them; the 1-minute load average before and after each
 child is printed with it. ``igea-sub2`` / ``igea-sub3`` are igea subdivided twice / three
 times with pymeshlab's ``meshing_surface_subdivision_midpoint`` (threshold 0 %), made once
-and cached as binary PLY in ``benchmarks/.cache``.
+and cached as binary PLY in ``benchmarks/.cache``; ``ogre-sub2`` (ogre twice, 994,957
+vertices) is the issue's million-vertex mesh.
 """
 
 from __future__ import annotations
@@ -47,20 +48,25 @@ MODELS = {
     "igea": MESHES / "igea.ply",
     "igea-sub2": CACHE / "igea-sub2.ply",
     "igea-sub3": CACHE / "igea-sub3.ply",
+    "ogre-sub2": CACHE / "ogre-sub2.ply",
 }
-SUBDIVIDED = {"igea-sub2": 2, "igea-sub3": 3}
+#: name: (shared source mesh, midpoint subdivision iterations). ogre-sub2 is the issue's
+#: "1 M vertices" (62,194 × ~16 = 994,957 vertices).
+SUBDIVIDED = {"igea-sub2": ("igea.ply", 2), "igea-sub3": ("igea.ply", 3),
+              "ogre-sub2": ("ogre.obj", 2)}
 
 
 def model_path(name: str) -> Path:
-    """The model's file; the subdivided igea models are generated on first use."""
+    """The model's file; the subdivided models are generated on first use."""
     path = MODELS[name]
     if name in SUBDIVIDED and not path.exists():
         import pymeshlab
 
         CACHE.mkdir(parents=True, exist_ok=True)
         ms = pymeshlab.MeshSet()
-        ms.load_new_mesh(str(MESHES / "igea.ply"))
-        ms.meshing_surface_subdivision_midpoint(iterations=SUBDIVIDED[name],
+        source, iterations = SUBDIVIDED[name]
+        ms.load_new_mesh(str(MESHES / source))
+        ms.meshing_surface_subdivision_midpoint(iterations=iterations,
                                                 threshold=pymeshlab.PercentageValue(0))
         tmp = path.with_suffix(".tmp.ply")
         ms.save_current_mesh(str(tmp), binary=True, save_vertex_normal=False,

@@ -26,7 +26,11 @@ import scipy.sparse as sp
 
 from .mesh import averaging_operator
 
-KRYLOV_DEPTH = 8
+# Degree of the host filters. Twelve covers the paper's table 5, whose umbrella smoothing
+# runs up to 25 steps (hand_closed): with the source-point reading of
+# ``extraction.vertex_readings`` that row reads T 4.3 at depth 8, 7.6 at 12, 7.5 at 16
+# (benchmarks/resample_smooth.py; docs/ROBUSTNESS.md). Each step adds 3 regressors.
+KRYLOV_DEPTH = 12
 # Rows whose residual exceeds this many robust standard deviations are left out of the
 # second fit and carry no vote in extraction. For an unattacked copy the residual is the
 # watermark itself, nearly Gaussian, so this drops well under 0.1 % of the vertices.
@@ -125,6 +129,13 @@ def fit_residual(s: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Residual (n,) of observations s (n,) after the least-squares fit on regressors
     X (n, K), and the inliers (n,) bool: a second fit leaves out the rows beyond
     ``TRIM_SIGMAS`` robust deviations of the first one's residual."""
+    r, keep, _ = fit_coefficients(s, X)
+    return r, keep
+
+
+def fit_coefficients(s: np.ndarray, X: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``fit_residual`` and the fitted coefficients (K,) of the columns of X."""
     scale = np.linalg.norm(X, axis=0)
     scale[scale == 0] = 1.0
     X = X / scale
@@ -134,7 +145,22 @@ def fit_residual(s: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if keep.sum() > X.shape[1] and not keep.all():
         coef, *_ = np.linalg.lstsq(X[keep], s[keep], rcond=None)
         r = s - X @ coef
-    return r, keep
+    return r, keep, coef / scale
+
+
+def fitted_displacement(V: np.ndarray, direction: np.ndarray, filters: list[np.ndarray],
+                        coef: np.ndarray) -> np.ndarray:
+    """(m, 3) the displacement field whose ``direction`` component a fit explained.
+
+    coef: (13 + 3·len(filters),) coefficients of the ``field_regressors`` columns
+    (``fit_coefficients``) — the affine map, the translation, the offset along
+    ``direction`` and each filter's weight per axis — read back as a vector field on the
+    original's vertices V (m, 3): D = A V + t + β d + Σ_j diag(γ_j) (P^j V − V).
+    """
+    D = V @ coef[:9].reshape(3, 3).T + coef[9:12] + coef[12] * direction
+    for j, X in enumerate(filters):
+        D = D + X * coef[13 + 3 * j: 16 + 3 * j]
+    return D
 
 
 def _inliers(r: np.ndarray, rows: np.ndarray) -> np.ndarray:

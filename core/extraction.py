@@ -278,6 +278,33 @@ VERTEX_MAX_DISTANCE = 4.0
 VERTEX_RIDGE = 0.1
 # Sub-meshes with fewer suspect vertices than this fraction of their slots carry no vote.
 VERTEX_MIN_ROWS = 0.5
+# Re-locations of the suspect's vertices at their fitted source points (a fixed-point
+# iteration; ``vertex_readings``). Measured on camel's table-5 row (umbrella ×9, then
+# 20 % simplification): T 2.6 with none, 5.5 / 12.5 / 15.5 / 18.0 / 18.4 after 1 / 2 /
+# 3 / 5 / 6; each costs one closest-point search and one fit.
+SOURCE_ITERATIONS = 6
+
+
+def _locate(V0: np.ndarray, F0: np.ndarray, normals: np.ndarray, at: np.ndarray,
+            q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Closest points of ``at`` (n, 3) on the original, and the offsets of q there.
+
+    Returns (corners (n, 3) original vertices of each point's face, bary (n, 3),
+    d (n,) = n(p)·(q − p) along the interpolated unit normal, dist (n,) = |q − p|).
+    """
+    from .alignment.closest import closest_points
+
+    face, bary, p = closest_points(V0, F0, at)
+    corners = F0[face]
+    n = (bary[:, :, None] * normals[corners]).sum(axis=1)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    return corners, bary, ((q - p) * n).sum(axis=1), np.linalg.norm(q - p, axis=1)
+
+
+def _interpolation(corners: np.ndarray, bary: np.ndarray, m: int) -> sp.csr_matrix:
+    """(n, m) barycentric interpolation of per-vertex fields at the located points."""
+    rows = np.repeat(np.arange(len(corners)), 3)
+    return sp.csr_matrix((bary.ravel(), (rows, corners.ravel())), shape=(len(corners), m))
 
 
 def vertex_readings(key: Key, V0: np.ndarray, F0: np.ndarray, V_suspect: np.ndarray,
@@ -296,29 +323,37 @@ def vertex_readings(key: Key, V0: np.ndarray, F0: np.ndarray, V_suspect: np.ndar
     (a facet cuts a chord through the curved original: an error of the suspect's edge
     length squared times the curvature, at the scale of the band).
 
+    Source points: a smoothing moves vertices along the surface too, so the closest
+    point p_j of a smoothed vertex is not where it came from, and the regressors,
+    evaluated at p_j, miss the host's motion by its tangential drift times their
+    gradient (3.6 α per slot on camel's table-5 row, against the mark's ±1 α). The fit
+    is therefore repeated (``SOURCE_ITERATIONS``) with each vertex located from
+    q_j − D̂(p_j), the fitted host displacement undone (``fitted_displacement``): the
+    point it came from. Unattacked or only resampled copies have D̂ ≈ 0 and read the same.
+
     Nothing depends on the key's chips, permutation or bits (``SlotReadings``). vote
     = the mean diagonal of Φ_pᵀΦ_p: the inverse noise variance of a coefficient, per
     unit of row variance, as vote is for the other channels.
     """
-    from .alignment.closest import closest_points
     from .alignment.remesh import mean_edge_length
-    from .compensation import field_regressors, fit_residual
+    from .compensation import field_regressors, fit_coefficients, fitted_displacement
 
     Vs = np.asarray(V_suspect, dtype=np.float64)
     used = np.flatnonzero(np.bincount(np.asarray(F_suspect).ravel(), minlength=len(Vs)) > 0)
     q = Vs[used]
-    face, bary, p = closest_points(V0, F0, q)
-    corners = F0[face]  # (n, 3) original vertices of each point's face
-    n = (bary[:, :, None] * frame.normals[corners]).sum(axis=1)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    d = ((q - p) * n).sum(axis=1)
-    ok = np.linalg.norm(q - p, axis=1) <= VERTEX_MAX_DISTANCE * mean_edge_length(V0, F0)
-    corners, bary, d = corners[ok], bary[ok], d[ok]
-    rows = np.repeat(np.arange(len(d)), 3)
-    M = sp.csr_matrix((bary.ravel(), (rows, corners.ravel())), shape=(len(d), len(V0)))
+    corners, bary, d, dist = _locate(V0, F0, frame.normals, q, q)
+    ok = dist <= VERTEX_MAX_DISTANCE * mean_edge_length(V0, F0)
+    q, corners, bary, d = q[ok], corners[ok], bary[ok], d[ok]
+    M = _interpolation(corners, bary, len(V0))
     e = d
     if filters:
-        e, keep = fit_residual(d, M @ field_regressors(V0, frame.normals, filters))
+        R = field_regressors(V0, frame.normals, filters)
+        e, keep, coef = fit_coefficients(d, M @ R)
+        for _ in range(SOURCE_ITERATIONS):
+            step = M @ fitted_displacement(V0, frame.normals, filters, coef)
+            corners, bary, d, _ = _locate(V0, F0, frame.normals, q - step, q)
+            M = _interpolation(corners, bary, len(V0))
+            e, keep, coef = fit_coefficients(d, M @ R)
         corners, bary, e = corners[keep], bary[keep], e[keep]
     owner = frame.labels[corners[np.arange(len(e)), np.argmax(bary, axis=1)]]
     S = sum(b.B.shape[1] for b in frame.bases)

@@ -93,3 +93,30 @@ def test_vertex_channel_keeps_the_null_calibrated():
         frac = float((lg <= math.log10(p)).mean())
         assert frac <= p + 3.0 * math.sqrt(p * (1 - p) / len(lg)), (p, frac)
     assert int((lg <= -6.0).sum()) == 0
+
+
+def test_smoothed_then_resampled_copy_is_read_at_its_source_points(monkeypatch):
+    """The paper's table-5 attack on elephant (umbrella ×8, then 30 % simplification):
+    the smoothing drifts vertices along the surface, and the reading locates each
+    suspect vertex where the fitted host motion says it came from (SOURCE_ITERATIONS).
+    Without that, the drift times the host's gradient swamps the mark (T ≈ 3)."""
+    import meshmark.extraction as extraction
+    from meshlab_filters.attacks import run_attack
+    from meshmark.formats import load_mesh
+
+    from .conftest import shared_mesh
+
+    m = load_mesh(shared_mesh("elephant.obj"))
+    V, F = m.V, m.F
+    V_w, key = meshmark.embed(V, F, seed=1)
+    frame = spectral_frame(V, F, key.labels, get_scheme(key.scheme), key.band)
+    Vs, Fs = run_attack("smooth_then_simplify", V_w, F, (8, 30), seed=0)
+    T = {}
+    for iterations in (0, extraction.SOURCE_ITERATIONS):
+        monkeypatch.setattr(extraction, "SOURCE_ITERATIONS", iterations)
+        sch, rd = _resampled_readings(V, F, Vs, Fs, key, frame)
+        layout = slot_layout(sch, [b.B.shape[1] for b in frame.bases], key.bits, key.seed)
+        T[iterations] = chip_statistic(*sign_units(sch, layout, key.watermark,
+                                                   slot_amplitudes([rd[1]])))
+    assert T[extraction.SOURCE_ITERATIONS] > 2.0 * T[0], T
+    assert T[extraction.SOURCE_ITERATIONS] > 5.26, T
