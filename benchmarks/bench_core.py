@@ -12,6 +12,8 @@ Each (model, jobs) runs in a fresh child process, so its peak resident memory
   band size, on one BLAS thread, summed and divided by the cores this process may use.
   ``--floor-fraction f`` times every (1/f)-th sub-mesh only and scales the sum up (for
   the multi-million-vertex models);
+* parallel floor: the same solves (and their Laplacians) on all cores at once — what the
+  solves alone cost when they share the machine (``parallel_floor``);
 * embed and verify (unattacked copy) with ``jobs`` threads (s), peak RSS after each;
 * cached verify (unless ``--no-cache``): the original's bases solved and written with
   ``meshmark.bases_cache`` (what ``registry register`` stores), read back, and the verify
@@ -126,6 +128,50 @@ def lapack_floor(V, F, seed: int, scheme: str, fraction: float) -> tuple[float, 
     return total * scale / cores(), cpu * scale, len(verts)
 
 
+def parallel_floor(V, F, seed: int, scheme: str, fraction: float) -> float:
+    """The same solves as ``lapack_floor`` run on ``cores()`` threads (s, scaled).
+
+    Through the core's GIL-free ``dsyevr`` route (bitwise scipy's), Laplacians built
+    beforehand: the wall time of the solves alone when they share the machine's cores.
+    On a shared host two threads do not run twice as fast as one (measured 0.77–0.95
+    on this 2-vCPU machine), which the issue's floor (one-thread total / cores) ignores.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_limits
+
+    from meshmark.defaults import DEFAULT_BAND, DEFAULT_PATCH_SIZE
+    from meshmark.mesh import unique_edges
+    from meshmark.partition import (
+        local_laplacian,
+        partition_vertices,
+        submesh_edges,
+        submesh_vertices,
+    )
+    from meshmark.schemes import band_count, get_scheme
+    from meshmark.spectral import _partial_evr
+
+    sch = get_scheme(scheme)
+    labels = partition_vertices(F, len(V), patch_size=DEFAULT_PATCH_SIZE, seed=seed,
+                                V_for_fallback=V)
+    edges = submesh_edges(unique_edges(F), labels)
+    verts = submesh_vertices(labels)
+    step = max(1, int(round(1.0 / fraction)))
+    picked = list(range(0, len(verts), step))
+    counts = {p: band_count(sch, len(verts[p]), DEFAULT_BAND) for p in picked}
+    if any(r is None or r + 1 >= len(verts[p]) for p, r in counts.items()):
+        return float("nan")  # full-spectrum baselines: not measured in parallel
+
+    def solve(p: int) -> None:
+        _partial_evr(local_laplacian(verts[p], edges[p]), counts[p] + 1)
+
+    with threadpool_limits(limits=1), ThreadPoolExecutor(cores()) as pool:
+        t = time.perf_counter()
+        list(pool.map(solve, picked))
+        total = time.perf_counter() - t
+    return total * len(verts) / len(picked)
+
+
 def run_one(name: str, scheme: str, jobs: int, fraction: float, with_cache: bool) -> dict:
     import meshmark
     from meshlab_filters.io import load_mesh, save_mesh_like
@@ -136,6 +182,7 @@ def run_one(name: str, scheme: str, jobs: int, fraction: float, with_cache: bool
     mesh = load_mesh(path)
     t_load = time.perf_counter() - t
     floor, floor_cpu, P = lapack_floor(mesh.V, mesh.F, 1, scheme, fraction)
+    floor_parallel = parallel_floor(mesh.V, mesh.F, 1, scheme, fraction)
     t, c = time.perf_counter(), time.process_time()
     V_w, key = meshmark.embed(mesh.V, mesh.F, seed=1, scheme=scheme, jobs=jobs)
     t_embed, c_embed = time.perf_counter() - t, time.process_time() - c
@@ -155,6 +202,7 @@ def run_one(name: str, scheme: str, jobs: int, fraction: float, with_cache: bool
     assert key.n_patches == P
     return {"model": name, "vertices": len(mesh.V), "patches": P, "jobs": jobs,
             "load_s": t_load, "save_s": t_save, "file_mb": size_mb, "floor_s": floor,
+            "floor_parallel_s": floor_parallel,
             "floor_cpu_s": floor_cpu, "embed_cpu_s": c_embed, "verify_cpu_s": c_verify,
             "embed_s": t_embed, "verify_s": t_verify, "peak_embed_mib": peak_embed,
             "peak_mib": peak_verify, "correlation": r.correlation, "present": r.present,
@@ -244,6 +292,16 @@ def main() -> None:
               f"{r['verify_cpu_s'] / r['floor_cpu_s']:.2f}× | "
               f"{r['embed_cpu_s'] / r['embed_s']:.2f} / {r['verify_cpu_s'] / r['verify_s']:.2f} | "
               f"{r['file_mb']:.1f} |")
+    # the solves alone on all cores (``parallel_floor``; Laplacian assembly included)
+    print()
+    print("| model | jobs | floor s | parallel floor s | parallel efficiency | embed / "
+          "parallel floor | verify / parallel floor |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for r in rest:
+        fp = r.get("floor_parallel_s", float("nan"))
+        print(f"| {r['model']} | {r['jobs']} | {r['floor_s']:.2f} | {fp:.2f} | "
+              f"{r['floor_s'] / fp:.2f} | {r['embed_s'] / fp:.2f}× | "
+              f"{r['verify_s'] / fp:.2f}× |")
     cached = [r for r in rows if "cached_verify_s" in r]
     if cached:
         # a repeat verify through the registry: read the cache + verify without solves

@@ -49,8 +49,12 @@ class BandBasis:
 
 
 # Extra eigenpairs computed past the band, so that the repeated-eigenvalue test of the
-# band's last vectors sees their upper neighbours.
-SUBSET_MARGIN = 8
+# band's last vectors sees their upper neighbours (the last pair computed is never
+# usable) with one pair to spare. A repeated eigenvalue inside the band then makes the
+# band short and ``band_basis`` solves again for twice as many pairs — the same band.
+# 2 rather than 8: the back-transformation costs per vector asked for, and 59 instead of
+# 53 pairs made the bunny's solves 7 % slower (18.5 against 17.2 ms per sub-mesh).
+SUBSET_MARGIN = 2
 
 
 def null_space_size(L: np.ndarray) -> int:
