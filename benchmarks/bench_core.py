@@ -88,6 +88,29 @@ def peak_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
+def floor_problems(V, F, seed: int, scheme: str, fraction: float
+                   ) -> tuple[list, list, list[int], dict[int, int | None]]:
+    """The sub-meshes the floor times: (vertices, edges, picked indices, band size of
+    each picked one — None for the full-spectrum baselines), with the embed's METIS
+    partition; every (1/fraction)-th sub-mesh is picked."""
+    from meshmark.defaults import DEFAULT_BAND, DEFAULT_PATCH_SIZE
+    from meshmark.mesh import unique_edges
+    from meshmark.partition import partition_vertices, submesh_edges, submesh_vertices
+    from meshmark.schemes import band_count, get_scheme
+
+    sch = get_scheme(scheme)
+    labels = partition_vertices(F, len(V), patch_size=DEFAULT_PATCH_SIZE, seed=seed,
+                                V_for_fallback=V)
+    edges = submesh_edges(unique_edges(F), labels)
+    verts = submesh_vertices(labels)
+    picked = list(range(0, len(verts), max(1, int(round(1.0 / fraction)))))
+    counts = {}
+    for p in picked:
+        r = band_count(sch, len(verts[p]), DEFAULT_BAND)
+        counts[p] = None if r is None or r + 1 >= len(verts[p]) else r
+    return verts, edges, picked, counts
+
+
 def lapack_floor(V, F, seed: int, scheme: str, fraction: float) -> tuple[float, float, int]:
     """(floor s, floor CPU s, sub-meshes): the partial band solves on one BLAS thread,
     wall time / cores, and their CPU time (not divided)."""
@@ -95,33 +118,18 @@ def lapack_floor(V, F, seed: int, scheme: str, fraction: float) -> tuple[float, 
     import scipy.linalg
     from threadpoolctl import threadpool_limits
 
-    from meshmark.defaults import DEFAULT_BAND, DEFAULT_PATCH_SIZE
-    from meshmark.mesh import unique_edges
-    from meshmark.partition import (
-        local_laplacian,
-        partition_vertices,
-        submesh_edges,
-        submesh_vertices,
-    )
-    from meshmark.schemes import band_count, get_scheme
+    from meshmark.partition import local_laplacian
 
-    sch = get_scheme(scheme)
-    labels = partition_vertices(F, len(V), patch_size=DEFAULT_PATCH_SIZE, seed=seed,
-                                V_for_fallback=V)
-    edges = submesh_edges(unique_edges(F), labels)
-    verts = submesh_vertices(labels)
-    step = max(1, int(round(1.0 / fraction)))
-    picked = range(0, len(verts), step)
+    verts, edges, picked, counts = floor_problems(V, F, seed, scheme, fraction)
     total = cpu = 0.0
     with threadpool_limits(limits=1):
         for p in picked:
             L = local_laplacian(verts[p], edges[p])
-            r = band_count(sch, len(L), DEFAULT_BAND)
             t, c = time.perf_counter(), time.process_time()
-            if r is None or r + 1 >= len(L):  # full-spectrum baselines: the full solve
+            if counts[p] is None:  # full-spectrum baselines: the full solve
                 np.linalg.eigh(L)
             else:
-                scipy.linalg.eigh(L, subset_by_index=[0, r], driver="evr")
+                scipy.linalg.eigh(L, subset_by_index=[0, counts[p]], driver="evr")
             total += time.perf_counter() - t
             cpu += time.process_time() - c
     scale = len(verts) / len(picked)
@@ -129,38 +137,24 @@ def lapack_floor(V, F, seed: int, scheme: str, fraction: float) -> tuple[float, 
 
 
 def parallel_floor(V, F, seed: int, scheme: str, fraction: float) -> float:
-    """The same solves as ``lapack_floor`` run on ``cores()`` threads (s, scaled).
+    """The same solves as ``lapack_floor`` run on ``cores()`` threads at once (s, scaled).
 
     Through the core's GIL-free ``dsyevr`` route (bitwise scipy's), Laplacians built
-    beforehand: the wall time of the solves alone when they share the machine's cores.
-    On a shared host two threads do not run twice as fast as one (measured 0.77–0.95
-    on this 2-vCPU machine), which the issue's floor (one-thread total / cores) ignores.
+    inside the timed tasks: the wall time of the solves alone when they share the
+    machine's cores. On a shared host two threads do not run twice as fast as one
+    (0.77–0.95 on this 2-vCPU machine), which the issue's floor (one-thread total /
+    cores) ignores. NaN for the full-spectrum baselines.
     """
     from concurrent.futures import ThreadPoolExecutor
 
     from threadpoolctl import threadpool_limits
 
-    from meshmark.defaults import DEFAULT_BAND, DEFAULT_PATCH_SIZE
-    from meshmark.mesh import unique_edges
-    from meshmark.partition import (
-        local_laplacian,
-        partition_vertices,
-        submesh_edges,
-        submesh_vertices,
-    )
-    from meshmark.schemes import band_count, get_scheme
+    from meshmark.partition import local_laplacian
     from meshmark.spectral import _partial_evr
 
-    sch = get_scheme(scheme)
-    labels = partition_vertices(F, len(V), patch_size=DEFAULT_PATCH_SIZE, seed=seed,
-                                V_for_fallback=V)
-    edges = submesh_edges(unique_edges(F), labels)
-    verts = submesh_vertices(labels)
-    step = max(1, int(round(1.0 / fraction)))
-    picked = list(range(0, len(verts), step))
-    counts = {p: band_count(sch, len(verts[p]), DEFAULT_BAND) for p in picked}
-    if any(r is None or r + 1 >= len(verts[p]) for p, r in counts.items()):
-        return float("nan")  # full-spectrum baselines: not measured in parallel
+    verts, edges, picked, counts = floor_problems(V, F, seed, scheme, fraction)
+    if any(r is None for r in counts.values()):
+        return float("nan")
 
     def solve(p: int) -> None:
         _partial_evr(local_laplacian(verts[p], edges[p]), counts[p] + 1)
