@@ -104,13 +104,13 @@ def test_closest_points_match_brute_force(cow):
     np.testing.assert_allclose(np.einsum("ij,ijk->ik", bary, V[F[face]]), Q, atol=1e-12)
     # brute force over dense barycentric grids of the 60 nearest triangles would be
     # approximate; instead compare against every triangle with the same exact routine
-    from meshmark.evaluation.msdm2 import _triangle_barycentric
+    from meshmark.alignment.closest import triangle_barycentric
 
     A, B, C = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     AB, AC = B - A, C - A
     for p, q in zip(P[:150], Q[:150], strict=True):
         ap = p - A
-        v, w = _triangle_barycentric(
+        v, w = triangle_barycentric(
             (AB * ap).sum(1), (AC * ap).sum(1), (AB * AB).sum(1), (AB * AC).sum(1),
             (AC * AC).sum(1),
         )

@@ -32,29 +32,47 @@ def _closest_on_triangles(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.nda
                           ) -> np.ndarray:
     """Barycentric coordinates (..., 3) of the closest point to P on triangles ABC.
 
-    All inputs (..., 3). Ericson, Real-Time Collision Detection §5.1.5: the Voronoi
-    region of the point (a corner, an edge, the interior) decides the formula.
+    All inputs (..., 3); ``triangle_barycentric`` does Ericson's region test.
     """
-    ab, ac = B - A, C - A
-    ap, bp, cp = P - A, P - B, P - C
-    d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
-    d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
-    d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
-    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    ab, ac, ap = B - A, C - A, P - A
+    v, w = triangle_barycentric((ab * ap).sum(-1), (ac * ap).sum(-1), (ab * ab).sum(-1),
+                                (ab * ac).sum(-1), (ac * ac).sum(-1))
+    return np.stack([1.0 - v - w, v, w], axis=-1)
+
+
+def triangle_barycentric(
+    d1: np.ndarray, d2: np.ndarray, aa: np.ndarray, ab_ac: np.ndarray, cc: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Barycentric (v, w) of the closest point of triangle ABC to P (Ericson, RTCD
+    §5.1.5), from d1 = ab·ap, d2 = ac·ap and the triangle's |ab|², ab·ac, |ac|²
+    (the other four dot products of Ericson's test follow from these)."""
+    d3 = d1 - aa
+    d4 = d2 - ab_ac
+    d5 = d1 - ab_ac
+    d6 = d2 - cc
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
     with np.errstate(divide="ignore", invalid="ignore"):
         t_ab = d1 / (d1 - d3)
         t_ac = d2 / (d2 - d6)
         t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
         den = va + vb + vc
         v_in, w_in = vb / den, vc / den
-    zero, one = np.zeros_like(d1), np.ones_like(d1)
-    conds = [(d1 <= 0) & (d2 <= 0), (d3 >= 0) & (d4 <= d3),
-             (vc <= 0) & (d1 >= 0) & (d3 <= 0), (d6 >= 0) & (d5 <= d6),
-             (vb <= 0) & (d2 >= 0) & (d6 <= 0), (va <= 0) & (d4 >= d3) & (d5 >= d6)]
-    v = np.select(conds, [zero, one, t_ab, zero, zero, 1.0 - t_bc], v_in)
-    w = np.select(conds, [zero, zero, zero, one, t_ac, t_bc], w_in)
-    v, w = np.nan_to_num(v), np.nan_to_num(w)  # degenerate triangles: corner A
-    return np.stack([1.0 - v - w, v, w], axis=-1)
+    conds = [
+        (d1 <= 0) & (d2 <= 0),  # vertex A
+        (d3 >= 0) & (d4 <= d3),  # vertex B
+        (vc <= 0) & (d1 >= 0) & (d3 <= 0),  # edge AB
+        (d6 >= 0) & (d5 <= d6),  # vertex C
+        (vb <= 0) & (d2 >= 0) & (d6 <= 0),  # edge AC
+        (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0),  # edge BC
+    ]
+    v = np.select(conds, [0.0, 1.0, t_ab, 0.0, 0.0, 1.0 - t_bc], v_in)
+    w = np.select(conds, [0.0, 0.0, 0.0, 1.0, t_ac, t_bc], w_in)
+    bad = ~(np.isfinite(v) & np.isfinite(w))  # fully degenerate triangle: take vertex A
+    v[bad] = 0.0
+    w[bad] = 0.0
+    return v, w
 
 
 def closest_points(V: np.ndarray, F: np.ndarray, X: np.ndarray

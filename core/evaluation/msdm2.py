@@ -54,6 +54,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..alignment.closest import triangle_barycentric
 from ..errors import MeshError, ParameterError
 
 __all__ = ["msdm2", "msdm2_directed", "mean_curvature", "closest_points"]
@@ -236,41 +237,6 @@ def mean_curvature(
     return out
 
 
-def _triangle_barycentric(
-    d1: np.ndarray, d2: np.ndarray, aa: np.ndarray, ab_ac: np.ndarray, cc: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Barycentric (v, w) of the closest point of triangle ABC to P (Ericson, RTCD
-    §5.1.5), from d1 = ab·ap, d2 = ac·ap and the triangle's |ab|², ab·ac, |ac|²
-    (the other four dot products of Ericson's test follow from these)."""
-    d3 = d1 - aa
-    d4 = d2 - ab_ac
-    d5 = d1 - ab_ac
-    d6 = d2 - cc
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_ab = d1 / (d1 - d3)
-        t_ac = d2 / (d2 - d6)
-        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        den = va + vb + vc
-        v_in, w_in = vb / den, vc / den
-    conds = [
-        (d1 <= 0) & (d2 <= 0),  # vertex A
-        (d3 >= 0) & (d4 <= d3),  # vertex B
-        (vc <= 0) & (d1 >= 0) & (d3 <= 0),  # edge AB
-        (d6 >= 0) & (d5 <= d6),  # vertex C
-        (vb <= 0) & (d2 >= 0) & (d6 <= 0),  # edge AC
-        (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0),  # edge BC
-    ]
-    v = np.select(conds, [0.0, 1.0, t_ab, 0.0, 0.0, 1.0 - t_bc], v_in)
-    w = np.select(conds, [0.0, 0.0, 0.0, 1.0, t_ac, t_bc], w_in)
-    bad = ~(np.isfinite(v) & np.isfinite(w))  # fully degenerate triangle: take vertex A
-    v[bad] = 0.0
-    w[bad] = 0.0
-    return v, w
-
-
 def closest_points(
     P: np.ndarray, V: np.ndarray, F: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -326,7 +292,7 @@ def closest_points(
         d1 += AB[flat, c] * ap
         d2 += AC[flat, c] * ap
         pp += ap * ap
-    v, w = _triangle_barycentric(d1, d2, aa[flat], ab_ac[flat], cc[flat])
+    v, w = triangle_barycentric(d1, d2, aa[flat], ab_ac[flat], cc[flat])
     # |Q − P|² with Q − P = v·ab + w·ac − ap, expanded into the dot products above
     dist2 = pp - 2 * (v * d1 + w * d2) + v * v * aa[flat] + 2 * v * w * ab_ac[flat]
     dist2 += w * w * cc[flat]
