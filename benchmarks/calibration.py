@@ -210,12 +210,11 @@ def laplacian(V: np.ndarray, F: np.ndarray, steps: int) -> tuple[np.ndarray, np.
 
 
 def decimate_smooth_pose(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The issue's combined attack: decimate to 50 %, 3 Laplacian steps, rotate and scale."""
+    """The issue's combined attack: decimate to 50 %, 3 Laplacian steps, rotate and scale
+    (the attack table's ``decimate_smooth_pose`` at (50, 3), seed 0)."""
     from meshlab_filters.attacks import run_attack
 
-    V1, F1 = run_attack("simplification", V, F, 50)
-    V2, F2 = laplacian(V1, F1, 3)
-    return core_attacks.similarity(V2, F2, None, 0)
+    return run_attack("decimate_smooth_pose", V, F, (50, 3), seed=0)
 
 
 def bbox_noise(V: np.ndarray, F: np.ndarray, fraction: float, seed: int = 0

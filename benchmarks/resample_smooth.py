@@ -9,8 +9,7 @@ diagonal (``embed_within_budget``, embedding seed 1, as the bench engine does), 
 
 * ``combo``: decimate to 50 % (``meshing_decimation_quadric_edge_collapse``), 3 steps
   of MeshLab's cotangent Laplacian (``apply_coord_laplacian_smoothing``), rotate and
-  scale (``benchmarks/calibration.py: decimate_smooth_pose``) — cow, block, elephant,
-  fandisk (the calibration models);
+  scale (``benchmarks/calibration.py: decimate_smooth_pose``) — every shared model;
 * ``table5``: the paper's table 5 rows, ``smooth_then_simplify`` at each model's
   (iterations, rate) of ``PAPER_TABLE5`` (umbrella smoothing λ = 1, then quadric
   simplification), attack seed 0;
@@ -45,7 +44,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from calibration import decimate_smooth_pose  # noqa: E402  (a sibling script)
 
 Attack = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
-COMBO_MODELS = ("cow", "block", "elephant", "fandisk")
+# every shared model (../shared/meshes), smallest first
+COMBO_MODELS = ("beetle", "block", "cow", "spot", "elephant", "homer", "fandisk",
+                "decimated-max", "hand_closed", "plane_holes", "camel", "rocker-arm",
+                "human_neutral", "camelhead", "armadillo", "stanford-bunny",
+                "venus-original", "DRAGON_F", "ogre", "igea")
 LIMIT_LOG10 = -6.0
 
 

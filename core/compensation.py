@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .mesh import averaging_operator
+from .mesh import averaging_operator, cotangent_smoothing_operator
 
 # Degree of the host filters. Twelve covers the paper's table 5, whose umbrella smoothing
 # runs up to 25 steps (hand_closed): with the source-point reading of
@@ -49,6 +49,36 @@ def host_filters(V: np.ndarray, F: np.ndarray, depth: int = KRYLOV_DEPTH, *,
     for _ in range(depth):
         X = P @ X
         out.append(X - V)
+    return out
+
+
+# Degree of the suspect's own smoothing families (``suspect_filters``; 0 = never read
+# with them). Measured with benchmarks/resample_smooth.py (decimate 50 %, then 3 steps
+# of MeshLab's cotangent Laplacian, then pose): without them T 0.5–7.8 on 8 of 9
+# models, with depth 4 camelhead 19.8, fandisk 12.2, decimated-max 14.8, elephant 16.5,
+# rocker-arm 22.8 (``extraction.vertex_readings`` chooses between the two readings).
+SUSPECT_DEPTH = 4
+
+
+def suspect_filters(X: np.ndarray, F: np.ndarray, depth: int | None = None
+                    ) -> list[np.ndarray]:
+    """Smoothing on the suspect's connectivity, applied to its source points X (n, 3).
+
+    [Q^j X − X for j = 1..depth] for the uniform operator and for the cotangent one
+    (``mesh.cotangent_smoothing_operator`` of X): what smoothing the suspect *after* it
+    was resampled did to the host, which the original's operators do not span (a
+    decimated mesh is smoothed with its own, coarser and adaptive, neighbourhoods).
+    depth: None = ``SUSPECT_DEPTH``; 0 = none.
+    """
+    depth = SUSPECT_DEPTH if depth is None else depth
+    out: list[np.ndarray] = []
+    if depth <= 0:
+        return out
+    for Q in (averaging_operator(F, len(X)), cotangent_smoothing_operator(X, F)):
+        Y = X
+        for _ in range(depth):
+            Y = Q @ Y
+            out.append(Y - X)
     return out
 
 
@@ -119,23 +149,18 @@ def compensated_field(V0: np.ndarray, direction: np.ndarray, V_hat: np.ndarray,
         return s, rows.copy()  # nothing attacked: no vertex is an outlier
     r = np.zeros(len(V0))
     X = field_regressors(V0, direction, filters)[rows]
-    r[rows], keep = fit_residual(s[rows], X)
+    r[rows], keep, _ = fit_coefficients(s[rows], X)
     inliers = np.zeros(len(V0), dtype=bool)
     inliers[np.flatnonzero(rows)[keep]] = True
     return r, inliers
 
 
-def fit_residual(s: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Residual (n,) of observations s (n,) after the least-squares fit on regressors
-    X (n, K), and the inliers (n,) bool: a second fit leaves out the rows beyond
-    ``TRIM_SIGMAS`` robust deviations of the first one's residual."""
-    r, keep, _ = fit_coefficients(s, X)
-    return r, keep
-
-
 def fit_coefficients(s: np.ndarray, X: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``fit_residual`` and the fitted coefficients (K,) of the columns of X."""
+    """Residual (n,) of observations s (n,) after the least-squares fit on regressors
+    X (n, K), the inliers (n,) bool, and the fitted coefficients (K,) of the columns of
+    X: a second fit leaves out the rows beyond ``TRIM_SIGMAS`` robust deviations of the
+    first one's residual."""
     scale = np.linalg.norm(X, axis=0)
     scale[scale == 0] = 1.0
     X = X / scale

@@ -283,6 +283,10 @@ VERTEX_MIN_ROWS = 0.5
 # 20 % simplification): T 2.6 with none, 5.5 / 12.5 / 15.5 / 18.0 / 18.4 after 1 / 2 /
 # 3 / 5 / 6; each costs one closest-point search and one fit.
 SOURCE_ITERATIONS = 6
+# The re-locations stop early once no fitted displacement changes by more than this
+# many of the original's mean edge lengths (a copy that was not smoothed stops after
+# the first).
+SOURCE_TOLERANCE = 1e-3
 
 
 def _locate(V0: np.ndarray, F0: np.ndarray, normals: np.ndarray, at: np.ndarray,
@@ -290,7 +294,8 @@ def _locate(V0: np.ndarray, F0: np.ndarray, normals: np.ndarray, at: np.ndarray,
     """Closest points of ``at`` (n, 3) on the original, and the offsets of q there.
 
     Returns (corners (n, 3) original vertices of each point's face, bary (n, 3),
-    d (n,) = n(p)·(q − p) along the interpolated unit normal, dist (n,) = |q − p|).
+    d (n,) = n(p)·(q − p) along the interpolated unit normal, dist (n,) = |q − p|,
+    p (n, 3), n (n, 3)).
     """
     from .alignment.closest import closest_points
 
@@ -298,7 +303,7 @@ def _locate(V0: np.ndarray, F0: np.ndarray, normals: np.ndarray, at: np.ndarray,
     corners = F0[face]
     n = (bary[:, :, None] * normals[corners]).sum(axis=1)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    return corners, bary, ((q - p) * n).sum(axis=1), np.linalg.norm(q - p, axis=1)
+    return corners, bary, ((q - p) * n).sum(axis=1), np.linalg.norm(q - p, axis=1), p, n
 
 
 def _interpolation(corners: np.ndarray, bary: np.ndarray, m: int) -> sp.csr_matrix:
@@ -310,6 +315,28 @@ def _interpolation(corners: np.ndarray, bary: np.ndarray, m: int) -> sp.csr_matr
 def vertex_readings(key: Key, V0: np.ndarray, F0: np.ndarray, V_suspect: np.ndarray,
                     F_suspect: np.ndarray, frame: SpectralFrame,
                     filters: list[np.ndarray]) -> SlotReadings:
+    """Slot readings of a resampled suspect, read at its own vertices (``read_at_vertices``).
+
+    With host filters, read twice — without and with the suspect's own smoothing
+    families (``compensation.SUSPECT_DEPTH``) — and keep the reading whose band fit
+    leaves the smaller residual variance: the families are what a copy smoothed after
+    its resampling needs (fandisk decimated then smoothed: T 3.8 → 12.2, residual
+    0.34 → 0.024 α²), but on a copy smoothed before it they steer the source points
+    wrong (fandisk umbrella ×25 then 30 % simplification: T 5.0 → 1.6, residual 0.021 →
+    0.44 α²). The residual does not depend on the key's signs, so choosing by it keeps
+    the false-alarm bound (benchmarks/resample_smooth.py; docs/ROBUSTNESS.md).
+    """
+    from .compensation import SUSPECT_DEPTH
+
+    depths = [0, SUSPECT_DEPTH] if filters and SUSPECT_DEPTH > 0 else [0]
+    readings = [read_at_vertices(key, V0, F0, V_suspect, F_suspect, frame, filters,
+                                 suspect_depth=d) for d in depths]
+    return min(readings, key=lambda rd: rd.var)
+
+
+def read_at_vertices(key: Key, V0: np.ndarray, F0: np.ndarray, V_suspect: np.ndarray,
+                     F_suspect: np.ndarray, frame: SpectralFrame,
+                     filters: list[np.ndarray], *, suspect_depth: int = 0) -> SlotReadings:
     """Slot readings of a resampled suspect, read at its own vertices.
 
     V_suspect (n, 3), F_suspect (u, 3): the suspect registered onto the original (any
@@ -331,29 +358,58 @@ def vertex_readings(key: Key, V0: np.ndarray, F0: np.ndarray, V_suspect: np.ndar
     q_j − D̂(p_j), the fitted host displacement undone (``fitted_displacement``): the
     point it came from. Unattacked or only resampled copies have D̂ ≈ 0 and read the same.
 
+    Smoothing after the resampling (decimate, then smooth) moves the host with the
+    suspect's own neighbourhoods, which no combination of the original's operators
+    spans: with suspect_depth > 0 the fit also has the suspect's smoothing families
+    applied to the source points (``compensation.suspect_filters``, recomputed at each
+    re-location), and their fitted motion is undone with the original's.
+
     Nothing depends on the key's chips, permutation or bits (``SlotReadings``). vote
     = the mean diagonal of Φ_pᵀΦ_p: the inverse noise variance of a coefficient, per
     unit of row variance, as vote is for the other channels.
     """
     from .alignment.remesh import mean_edge_length
-    from .compensation import field_regressors, fit_coefficients, fitted_displacement
+    from .compensation import (
+        field_regressors,
+        fit_coefficients,
+        fitted_displacement,
+        suspect_filters,
+    )
 
     Vs = np.asarray(V_suspect, dtype=np.float64)
     used = np.flatnonzero(np.bincount(np.asarray(F_suspect).ravel(), minlength=len(Vs)) > 0)
     q = Vs[used]
-    corners, bary, d, dist = _locate(V0, F0, frame.normals, q, q)
-    ok = dist <= VERTEX_MAX_DISTANCE * mean_edge_length(V0, F0)
-    q, corners, bary, d = q[ok], corners[ok], bary[ok], d[ok]
+    corners, bary, d, dist, p, n = _locate(V0, F0, frame.normals, q, q)
+    edge = mean_edge_length(V0, F0)
+    ok = dist <= VERTEX_MAX_DISTANCE * edge
+    q, corners, bary, d, p, n = q[ok], corners[ok], bary[ok], d[ok], p[ok], n[ok]
+    rows = used[ok]
     M = _interpolation(corners, bary, len(V0))
     e = d
     if filters:
         R = field_regressors(V0, frame.normals, filters)
-        e, keep, coef = fit_coefficients(d, M @ R)
+        K = R.shape[1]
+
+        def fit(d, M, p, n):
+            """Fit d on the host regressors; (residual, inliers, fitted motion (n, 3))."""
+            X = Vs.copy()  # the suspect with its read vertices at their source points
+            X[rows] = p
+            Ys = [Y[rows] for Y in suspect_filters(X, F_suspect, suspect_depth)]
+            cols = [M @ R] + [n * Y for Y in Ys]
+            e, keep, coef = fit_coefficients(d, np.hstack(cols))
+            step = M @ fitted_displacement(V0, frame.normals, filters, coef[:K])
+            for j, Y in enumerate(Ys):
+                step = step + Y * coef[K + 3 * j: K + 3 * j + 3]
+            return e, keep, step
+
+        e, keep, step = fit(d, M, p, n)
         for _ in range(SOURCE_ITERATIONS):
-            step = M @ fitted_displacement(V0, frame.normals, filters, coef)
-            corners, bary, d, _ = _locate(V0, F0, frame.normals, q - step, q)
+            corners, bary, d, _, p, n = _locate(V0, F0, frame.normals, q - step, q)
             M = _interpolation(corners, bary, len(V0))
-            e, keep, coef = fit_coefficients(d, M @ R)
+            previous = step
+            e, keep, step = fit(d, M, p, n)
+            if np.abs(step - previous).max() <= SOURCE_TOLERANCE * edge:
+                break  # the source points no longer move: later steps read the same
         corners, bary, e = corners[keep], bary[keep], e[keep]
     owner = frame.labels[corners[np.arange(len(e)), np.argmax(bary, axis=1)]]
     S = sum(b.B.shape[1] for b in frame.bases)
@@ -365,7 +421,7 @@ def vertex_readings(key: Key, V0: np.ndarray, F0: np.ndarray, V_suspect: np.ndar
         slots = slice(start, start + r)
         start += r
         J = np.flatnonzero(owner == q_)
-        if len(J) < VERTEX_MIN_ROWS * r:
+        if r == 0 or len(J) < VERTEX_MIN_ROWS * r:  # r = 0: a sub-mesh without a band
             continue
         local[verts] = np.arange(len(verts))
         li = local[corners[J]]  # (nJ, 3), -1 = a corner in another sub-mesh

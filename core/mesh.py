@@ -8,6 +8,7 @@ keep their position and take no part in any computation (SPEC §5).
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from functools import cached_property
 
 import numpy as np
@@ -69,6 +70,16 @@ def referenced_mask(F: np.ndarray, m: int) -> np.ndarray:
 
 def unique_edges(F: np.ndarray) -> np.ndarray:
     """(e, 2) int64 undirected edges of the faces, each once, ``i < j``, self-loops dropped."""
+    return _edges_used(F, lambda counts: np.ones(len(counts), dtype=bool))
+
+
+def boundary_edges(F: np.ndarray) -> np.ndarray:
+    """(b, 2) int64 undirected edges used by exactly one face, ``i < j``."""
+    return _edges_used(F, lambda counts: counts == 1)
+
+
+def _edges_used(F: np.ndarray, select: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """The undirected edges of F (``i < j``, no self-loops) whose face count ``select``s."""
     F = np.asarray(F, dtype=np.int64)
     E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     E.sort(axis=1)
@@ -76,7 +87,8 @@ def unique_edges(F: np.ndarray) -> np.ndarray:
     if len(E) == 0:
         return E.reshape(0, 2)
     n = int(E.max()) + 1
-    codes = np.unique(E[:, 0] * n + E[:, 1])
+    codes, counts = np.unique(E[:, 0] * n + E[:, 1], return_counts=True)
+    codes = codes[select(counts)]
     return np.stack([codes // n, codes % n], axis=1)
 
 
@@ -98,6 +110,49 @@ def averaging_operator(F: np.ndarray, m: int) -> sp.csr_matrix:
     deg = np.asarray(A.sum(axis=1)).ravel()
     inv = np.divide(1.0, deg, out=np.zeros_like(deg), where=deg > 0)
     return sp.diags(inv) @ A
+
+
+def cotangent_smoothing_operator(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
+    """(m, m) one step of cotangent-weighted Laplacian smoothing, as a matrix Q.
+
+    Q V = (V + W V) / (1 + W 1) row-wise, W_ij = cot α_ij + cot β_ij (the angles opposite
+    edge ij): the form of MeshLab's ``apply_coord_laplacian_smoothing`` with cotangent
+    weights (the vertex keeps a weight of one, the cotangents are not clipped). As
+    there, a vertex on a boundary edge moves along the boundary only: (2 v + Σ its
+    boundary neighbours) / (2 + their count). Rows whose total weight is not positive
+    (many obtuse angles) keep the vertex where it is.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F)
+    m = len(V)
+    rows, cols, vals = [], [], []
+    for k in range(3):
+        i, j, o = F[:, k], F[:, (k + 1) % 3], F[:, (k + 2) % 3]
+        a, b = V[i] - V[o], V[j] - V[o]
+        cos = (a * b).sum(axis=1)
+        sin = np.linalg.norm(np.cross(a, b), axis=1)
+        cot = np.divide(cos, sin, out=np.zeros_like(cos), where=sin > 1e-300)
+        rows += [i, j]
+        cols += [j, i]
+        vals += [cot, cot]
+    W = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(m, m))
+    W = W + sp.identity(m, format="csr")
+    border = boundary_edges(F)
+    if len(border):
+        on = np.zeros(m, dtype=bool)
+        on[border.ravel()] = True
+        ones = np.ones(len(border))
+        Wb = sp.csr_matrix((np.concatenate([ones, ones]),
+                            (np.concatenate([border[:, 0], border[:, 1]]),
+                             np.concatenate([border[:, 1], border[:, 0]]))), shape=(m, m))
+        Wb = Wb + 2.0 * sp.identity(m, format="csr")
+        keep = sp.diags((~on).astype(np.float64))
+        W = keep @ W + sp.diags(on.astype(np.float64)) @ Wb
+    total = np.asarray(W.sum(axis=1)).ravel()
+    good = total > 1e-6
+    inv = np.where(good, 1.0 / np.where(good, total, 1.0), 0.0)
+    return (sp.diags(inv) @ W + sp.diags((~good).astype(np.float64))).tocsr()
 
 
 def face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:

@@ -120,3 +120,61 @@ def test_smoothed_then_resampled_copy_is_read_at_its_source_points(monkeypatch):
                                                    slot_amplitudes([rd[1]])))
     assert T[extraction.SOURCE_ITERATIONS] > 2.0 * T[0], T
     assert T[extraction.SOURCE_ITERATIONS] > 5.26, T
+
+
+def test_cotangent_smoothing_operator_is_meshlabs_step():
+    """One step of MeshLab's cotangent Laplacian, boundary rule included (a grid is open)."""
+    import pymeshlab
+
+    from meshmark.mesh import boundary_edges, cotangent_smoothing_operator
+
+    V, F = grid_mesh(14, seed=4)
+    assert len(boundary_edges(F)) > 0
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V, face_matrix=F.astype(np.int32)))
+    ms.apply_filter("apply_coord_laplacian_smoothing", stepsmoothnum=1)
+    expected = ms.current_mesh().vertex_matrix()
+    got = cotangent_smoothing_operator(V, F) @ V
+    # MeshLab computes the angles in single precision: agreement to 1e-5 of the motion
+    assert np.abs(got - expected).max() < 1e-5 * np.abs(expected - V).max()
+    assert np.abs(got - V).max() > 1e-3  # it does move the grid
+
+
+def test_decimated_then_smoothed_copy_is_read_with_the_suspects_own_smoothing(monkeypatch):
+    """Decimate to 50 %, 3 steps of MeshLab's cotangent Laplacian, rotate and scale, on
+    fandisk: the smoothing runs on the decimated mesh's own neighbourhoods, which the
+    original's operators do not span (T ≈ 3.8, absent, without the suspect's families)."""
+    import meshmark.compensation as compensation
+    from meshlab_filters.attacks import run_attack
+    from meshmark.formats import load_mesh
+
+    from .conftest import shared_mesh
+
+    m = load_mesh(shared_mesh("fandisk.obj"))
+    V, F = m.V, m.F
+    V_w, key = meshmark.embed(V, F, seed=1)
+    Vs, Fs = run_attack("decimate_smooth_pose", V_w, F, (50, 3), seed=0)
+    T = {}
+    for depth in (0, compensation.SUSPECT_DEPTH):
+        monkeypatch.setattr(compensation, "SUSPECT_DEPTH", depth)
+        T[depth] = meshmark.verify(V, F, Vs, Fs, key).statistic
+    assert T[compensation.SUSPECT_DEPTH] > 2.0 * T[0], T
+    assert T[compensation.SUSPECT_DEPTH] > 5.26, T
+
+
+def test_a_resampled_copy_with_bandless_sub_meshes_is_read():
+    """Sub-meshes made of many tiny parts have no band (ogre has five): the vertex
+    reading skips them instead of dividing by their zero slot count."""
+    V, F = grid_mesh(30, seed=3)
+    rng = np.random.default_rng(0)
+    k = 300  # separate small triangles beside the grid
+    c = np.c_[rng.uniform(1.2, 2.0, (k, 2)), np.zeros(k)]
+    idx = np.arange(k)
+    V2 = np.concatenate([V, c, c + [0.01, 0, 0], c + [0, 0.01, 0.002]])
+    F2 = np.concatenate([F, len(V) + np.stack([idx, idx + k, idx + 2 * k], 1)])
+    V_w, key = meshmark.embed(V2, F2, seed=1, patch_size=200)
+    frame = spectral_frame(V2, F2, key.labels, get_scheme(key.scheme), key.band)
+    assert any(b.B.shape[1] == 0 for b in frame.bases)
+    Vs, Fs = sqrt3_subdivision(V_w, F2, None, 0)
+    r = meshmark.verify(V2, F2, Vs, Fs, key)
+    assert r.registration["method"] == "icp+remesh" and r.present
