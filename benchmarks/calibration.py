@@ -7,7 +7,9 @@ Negative reads — suspects that do *not* carry the mark of the key they are rea
 
 * ``unmarked``: the original, untouched or under an attack of every family (noise,
   smoothing, quantization, similarity, cropping, re-ordering, umbrella smoothing, and,
-  with pymeshlab, simplification and Loop subdivision), read with key A (seed 1);
+  with pymeshlab, simplification, Loop subdivision, decimation then MeshLab's cotangent
+  Laplacian ×3 then pose, and umbrella ×9 then 20 % simplification), read with key A
+  (seed 1);
 * ``other key``: a copy marked with key B (seed 2) under the same attacks, read with key
   A, and a copy marked with A read with B (each with its own partition and frame);
 * ``random keys``: every reading above, and those of copies marked with A, read again
@@ -66,7 +68,12 @@ NUMPY_ATTACKS: list[tuple[str | None, Any]] = [
     ("quantization", 8), ("similarity", None), ("cropping", 30), ("reordering", None),
     ("umbrella_smoothing", 10),
 ]
-MESHLAB_ATTACKS: list[tuple[str, Any]] = [("simplification", 50), ("subdivision", "loop")]
+# the last two are resampled *and* smoothed, in both orders: the vertex reading chooses
+# between its two fits there (``extraction.vertex_readings``), by a rule that must not
+# see the key's signs
+MESHLAB_ATTACKS: list[tuple[str, Any]] = [("simplification", 50), ("subdivision", "loop"),
+                                          ("decimate_smooth_pose", (50, 3)),
+                                          ("smooth_then_simplify", (9, 20))]
 
 # Positives: SPEC §4 attacks (the strongest benchmark levels and some middle ones).
 POSITIVE_ATTACKS: list[tuple[str, Any]] = [

@@ -51,9 +51,18 @@ def test_quick_bench_writes_tables_and_cached_rerun_computes_nothing(tmp_path, c
     assert all(0.018 <= float(r["mrms"]) <= 0.02 for r in cal)  # the equal budget
     assert all(float(r["msdm2"]) > 0 and float(r["D"]) > 0 for r in cal)
 
+    # both verdicts: the calibrated one in every cell and row, the paper's beside it
+    assert all(r["present"] in ("True", "False") and r["present_paper"] in ("True", "False")
+               and r["statistic"] for r in rows)
+    noise = [r for r in rows if r["table"] == "standard" and r["attack"] == "noise"
+             and r["level"] == "0.3" and r["scheme"] == "meshmark"]
+    assert noise and noise[0]["present"] == "True" and float(noise[0]["statistic"]) > 5.26
+    summary = (out / "summary.md").read_text()
+    assert "| detected (calibrated) | detected (≥ 0.8) |" in summary
     standard = (out / "standard.md").read_text()
     assert "| attack | level | meshmark | paper |" in standard
     assert "| noise | 0.3 |" in standard
+    assert "●" in standard and "calibrated verdict" in standard
     assert "published proposed" in (out / "table2.md").read_text()
     assert "computed now" in text
 

@@ -74,8 +74,9 @@ def cell_records(run: BenchRun) -> list[dict[str, Any]]:
         rec = {"table": row.table, "model": row.model, "attack": row.attack or "none",
                "level": level_text(row.level), "note": row.note, "scheme": scheme,
                "strength": cell.strength, **{k: res.get(k) for k in (
-                   "correlation", "bit_errors", "bits", "ber", "present", "suspect_vertices",
-                   "suspect_faces", "t_attack", "t_verify", "error")}}
+                   "correlation", "bit_errors", "bits", "ber", "present", "present_paper",
+                   "statistic", "log10_false_alarm", "suspect_vertices", "suspect_faces",
+                   "t_attack", "t_verify", "error")}}
         if row.paper:
             rec.update(paper_proposed=row.paper[0], paper_cayre=row.paper[1],
                        paper_ohbuchi=row.paper[2])
@@ -100,7 +101,16 @@ def _cell_text(rec: dict[str, Any] | None, with_ber: bool) -> str:
     if rec.get("correlation") is None:
         return "…"
     corr = f"{rec['correlation']:.2f}"
-    return f"{corr} / {rec['ber']:.2f}" if with_ber else corr
+    text = f"{corr} / {rec['ber']:.2f}" if with_ber else corr
+    if rec.get("statistic") is None:  # a cell of CELL_FORMAT 1: correlation only
+        return text
+    return f"{text} {rec['statistic']:.1f} {'●' if rec.get('present') else '○'}"
+
+
+#: What a table cell says (written above every table of cells).
+CELL_LEGEND = ("Cell: bit correlation (/ bit error rate in the standard table), the chip "
+               "statistic T, ● present / ○ absent by the calibrated verdict (false-alarm "
+               "bound ≤ 1e-6, T ≥ 5.26; SPEC §3). The paper's rule is correlation ≥ 0.8.")
 
 
 def table_markdown(records: list[dict[str, Any]], table: str, schemes: list[str]) -> str:
@@ -111,7 +121,7 @@ def table_markdown(records: list[dict[str, Any]], table: str, schemes: list[str]
         return ""
     with_ber = table == "standard"
     paper_cols = table != "standard" and any(r.get("paper_proposed") is not None for r in recs)
-    out = [f"## {TABLE_TITLES[table]}\n"]
+    out = [f"## {TABLE_TITLES[table]}\n\n{CELL_LEGEND}\n"]
     for model in dict.fromkeys(r["model"] for r in recs):
         lines = {}
         for r in recs:
@@ -134,9 +144,10 @@ def table_markdown(records: list[dict[str, Any]], table: str, schemes: list[str]
 
 
 def summary_markdown(records: list[dict[str, Any]], schemes: list[str]) -> str:
-    """Per table and scheme: cells, mean correlation, cells ≥ 0.8, cells best or tied best."""
-    header = ["table", "scheme", "cells", "mean corr", "mean BER", "detected (≥ 0.8)",
-              "best or tied"]
+    """Per table and scheme: cells, mean correlation, cells detected by the calibrated
+    verdict and by the paper's rule (≥ 0.8), cells best or tied best (by correlation)."""
+    header = ["table", "scheme", "cells", "mean corr", "mean BER", "detected (calibrated)",
+              "detected (≥ 0.8)", "best or tied"]
     body = []
     for table in TABLES:
         recs = [r for r in records if r["table"] == table and r.get("correlation") is not None]
@@ -154,8 +165,12 @@ def summary_markdown(records: list[dict[str, Any]], schemes: list[str]) -> str:
             ber = np.array([r["ber"] for r in rs])
             n_best = sum(r["correlation"] >= best[(r["model"], r["attack"], r["level"])] - 1e-9
                          for r in rs)
+            calibrated = [r for r in rs if r.get("statistic") is not None]
+            n_cal = (f"{sum(bool(r['present']) for r in calibrated)}/{len(calibrated)}"
+                     if calibrated else "–")
             body.append([table, s, len(rs), f"{corr.mean():.3f}", f"{ber.mean():.3f}",
-                         f"{int((corr >= 0.8).sum())}/{len(rs)}", f"{n_best}/{len(rs)}"])
+                         n_cal, f"{int((corr >= 0.8).sum())}/{len(rs)}",
+                         f"{n_best}/{len(rs)}"])
     return markdown_table(header, body)
 
 
@@ -190,8 +205,28 @@ def fpfn_markdown(run: BenchRun) -> str:
             f"unwatermarked max {none.max() if len(none) else float('nan'):.3f}.\n\n")
     body = [[f"{t:.1f}", f"{(true < t).mean():.3f}",
              f"{(neg >= t).mean():.3f}" if len(neg) else ""] for t in FPFN_THRESHOLDS]
-    return head + markdown_table(["threshold", "false-negative rate", "false-positive rate"],
-                                 body)
+    return head + _fpfn_calibrated(run) + markdown_table(
+        ["threshold", "false-negative rate", "false-positive rate"], body)
+
+
+def _fpfn_calibrated(run: BenchRun) -> str:
+    """The same runs judged by the calibrated verdict (one line; empty for old cells)."""
+    marked, negatives = [], []
+    for c in run.figure_cells.get("fpfn", []):
+        res = run.cells.get(c, {})
+        if "statistic" not in res:
+            continue
+        if c.mark == "true":
+            marked.append(bool(res["present"]))
+            if "wrong_present" in res:
+                negatives.append(bool(res["wrong_present"]))
+        else:
+            negatives.append(bool(res["present"]))
+    if not marked:
+        return ""
+    return (f"Calibrated verdict (false-alarm bound ≤ 1e-6): false negatives "
+            f"{len(marked) - sum(marked)}/{len(marked)}, false positives "
+            f"{sum(negatives)}/{len(negatives)}. By the paper's threshold:\n\n")
 
 
 def result_versions(results: Iterable[dict[str, Any]]) -> str:
