@@ -284,8 +284,8 @@ VERTEX_MIN_ROWS = 0.5
 # 3 / 5 / 6; each costs one closest-point search and one fit.
 SOURCE_ITERATIONS = 6
 # The re-locations stop early once no fitted displacement changes by more than this
-# many of the original's mean edge lengths (a copy that was not smoothed stops after
-# the first).
+# many of the original's mean edge lengths. Conservative: a copy simplified by 50 %
+# (cow) still runs all six, a re-topologised one stops after two or three.
 SOURCE_TOLERANCE = 1e-3
 
 
