@@ -94,7 +94,11 @@ def _edges_used(F: np.ndarray, select: Callable[[np.ndarray], np.ndarray]) -> np
 
 def adjacency(F: np.ndarray, m: int) -> sp.csr_matrix:
     """(m, m) symmetric 0/1 vertex adjacency as CSR (float64)."""
-    E = unique_edges(F)
+    return edge_matrix(unique_edges(F), m)
+
+
+def edge_matrix(E: np.ndarray, m: int) -> sp.csr_matrix:
+    """(m, m) symmetric CSR with a one at (i, j) and (j, i) for every edge of E (e, 2)."""
     ones = np.ones(len(E))
     A = sp.coo_matrix(
         (np.concatenate([ones, ones]), (np.concatenate([E[:, 0], E[:, 1]]),
@@ -142,11 +146,7 @@ def cotangent_smoothing_operator(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
     if len(border):
         on = np.zeros(m, dtype=bool)
         on[border.ravel()] = True
-        ones = np.ones(len(border))
-        Wb = sp.csr_matrix((np.concatenate([ones, ones]),
-                            (np.concatenate([border[:, 0], border[:, 1]]),
-                             np.concatenate([border[:, 1], border[:, 0]]))), shape=(m, m))
-        Wb = Wb + 2.0 * sp.identity(m, format="csr")
+        Wb = edge_matrix(border, m) + 2.0 * sp.identity(m, format="csr")
         keep = sp.diags((~on).astype(np.float64))
         W = keep @ W + sp.diags(on.astype(np.float64)) @ Wb
     total = np.asarray(W.sum(axis=1)).ravel()
