@@ -75,7 +75,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def table_cells(models: list[str], schemes: list[str], strength: dict[tuple[str, str], float],
                 seed: int) -> list[Cell]:
-    """Every (model, scheme, attack, level) cell, small models first, slow attacks last."""
+    """Every (model, scheme, attack, level) cell, small models first, slow attacks last
+    (largest level first)."""
     order = sorted(models, key=lambda m: len(load_model(m)[0]))
     fast, slow = [], []
     for m in order:
@@ -87,6 +88,10 @@ def table_cells(models: list[str], schemes: list[str], strength: dict[tuple[str,
                     c = Cell(s, m, attack, json_level(lv), strength[s, m], embed_seed=seed,
                              wrong_key=True)
                     (slow if attack in SLOW_ATTACKS else fast).append(c)
+    # largest level first within a model: spectral compression memoises its basis, and
+    # smaller r of the same connectivity (every scheme's copy) are its first columns
+    slow.sort(key=lambda c: (order.index(c.model),
+                             -c.level if isinstance(c.level, (int, float)) else 0))
     return fast + slow
 
 

@@ -243,8 +243,26 @@ def test_spectral_compression_sparse_path_equals_dense(small, monkeypatch):
     V, F = small
     dense, _ = A.spectral_compression(V, F, 30, 0)
     monkeypatch.setattr(A, "DENSE_EIGH_MAX_VERTICES", 0)
+    monkeypatch.setattr(A, "_BASIS_CACHE", {})  # else the dense basis is reused
     sparse, _ = A.spectral_compression(V, F, 30, 0)
     np.testing.assert_allclose(sparse, dense, atol=1e-7 * np.abs(V).max())
+
+
+def test_spectral_compression_serves_a_smaller_r_from_the_memoised_basis(small, monkeypatch):
+    V, F = small
+    monkeypatch.setattr(A, "DENSE_EIGH_MAX_VERTICES", 0)
+    monkeypatch.setattr(A, "_BASIS_CACHE", {})
+    fresh, _ = A.spectral_compression(V, F, 20, 0)
+    A.spectral_compression(V, F, 60, 0)  # memoises a 60-column basis
+    calls = []
+    real_eigsh = A.spla.eigsh
+    monkeypatch.setattr(A.spla, "eigsh", lambda *a, **k: calls.append(k) or real_eigsh(*a, **k))
+    sliced, _ = A.spectral_compression(V, F, 20, 0)
+    assert calls == []  # no new solve
+    np.testing.assert_allclose(sliced, fresh, atol=1e-7 * np.abs(V).max())
+    # another connectivity is solved afresh
+    A.spectral_compression(V, F[::-1][:-1], 20, 0)
+    assert len(calls) == 1
 
 
 def test_spectral_compression_refuses_huge_r_on_a_big_mesh(monkeypatch, small):

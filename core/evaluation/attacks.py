@@ -367,23 +367,27 @@ def reordering(V: np.ndarray, F: np.ndarray, level: Any = None, seed: int = 0) -
 # --------------------------------------------------------------------------- spectral
 
 
-# The last dense eigenbasis, by Laplacian: the benchmark compresses one mesh at several r
-# (and the copies of every scheme, which share the connectivity), and a 5,000-vertex
-# solve takes about a minute on one core.
-_DENSE_CACHE: dict[str, np.ndarray] = {}
+# The last eigenbasis computed, by Laplacian: the benchmark compresses one mesh at several
+# r and the copies of every scheme, which share the connectivity (the mark moves only
+# positions). A 5,000-vertex dense solve takes about a minute on one core, a sparse one
+# with r = 1,500 on 10,000 vertices two to four; a later request for fewer functions of
+# the same Laplacian is served by the first columns of the larger basis (the r smallest
+# eigenvectors of a converged solve, equal to a fresh solve's up to the solver's
+# tolerance and the choice of basis inside a repeated eigenvalue).
+_BASIS_CACHE: dict[str, np.ndarray] = {}
 
 
-def _dense_eigenvectors(L: sp.csr_matrix) -> np.ndarray:
-    """(n, n) eigenvectors of L by ascending eigenvalue; the last one is memoised."""
-    L = L.tocsr()
+def _laplacian_digest(L: sp.csr_matrix) -> str:
     h = hashlib.sha256()
     for part in (np.asarray(L.shape), L.indptr, L.indices, L.data):
         h.update(np.ascontiguousarray(part).tobytes())
-    digest = h.hexdigest()
-    if digest not in _DENSE_CACHE:
-        _DENSE_CACHE.clear()
-        _DENSE_CACHE[digest] = np.linalg.eigh(L.toarray())[1]
-    return _DENSE_CACHE[digest]
+    return h.hexdigest()
+
+
+def _remember(digest: str, B: np.ndarray) -> np.ndarray:
+    _BASIS_CACHE.clear()
+    _BASIS_CACHE[digest] = B
+    return B
 
 
 def _smallest_eigenvectors(L: sp.csr_matrix, r: int) -> np.ndarray:
@@ -392,18 +396,24 @@ def _smallest_eigenvectors(L: sp.csr_matrix, r: int) -> np.ndarray:
     Dense ``numpy.linalg.eigh`` on small matrices (or r too large for Lanczos, up to
     :data:`DENSE_EIGH_HARD_LIMIT`); otherwise ``eigsh`` in shift-invert mode with σ
     slightly below 0 (L − σI is positive definite, so its factorisation exists even
-    with L's zero eigenvalues) and a fixed start vector.
+    with L's zero eigenvalues) and a fixed start vector. The last basis is memoised
+    (``_BASIS_CACHE``).
     """
+    L = L.tocsr()
     n = L.shape[0]
     dense = n <= DENSE_EIGH_MAX_VERTICES or r > SPARSE_EIGSH_MAX_R
+    if dense and n > DENSE_EIGH_HARD_LIMIT:  # refused whatever is memoised
+        raise MeshmarkError(
+            f"spectral_compression: r = {r} basis functions on {n} vertices is too "
+            f"large (limit {SPARSE_EIGSH_MAX_R} above {DENSE_EIGH_HARD_LIMIT} vertices); "
+            "simplify the mesh first (the paper uses 10,000 faces) or use a smaller r"
+        )
+    digest = _laplacian_digest(L)
+    cached = _BASIS_CACHE.get(digest)
+    if cached is not None and cached.shape[1] >= r:
+        return cached[:, :r]
     if dense:
-        if n > DENSE_EIGH_HARD_LIMIT:
-            raise MeshmarkError(
-                f"spectral_compression: r = {r} basis functions on {n} vertices is too "
-                f"large (limit {SPARSE_EIGSH_MAX_R} above {DENSE_EIGH_HARD_LIMIT} vertices); "
-                "simplify the mesh first (the paper uses 10,000 faces) or use a smaller r"
-            )
-        return _dense_eigenvectors(L)[:, :r]
+        return _remember(digest, np.linalg.eigh(L.toarray())[1])[:, :r]
     if r > SPARSE_EIGSH_WARN_R:
         warnings.warn(
             f"spectral_compression: {r} eigenvectors of a {n}-vertex Laplacian; this is slow",
@@ -413,7 +423,7 @@ def _smallest_eigenvectors(L: sp.csr_matrix, r: int) -> np.ndarray:
     v0 = np.random.default_rng(0).normal(size=n)
     sigma = -1e-3 * max(float(L.diagonal().mean()), 1e-12)
     w, B = spla.eigsh(L.tocsc(), k=r, sigma=sigma, which="LM", v0=v0)
-    return B[:, np.argsort(w)]
+    return _remember(digest, B[:, np.argsort(w)])
 
 
 def spectral_compression(V: np.ndarray, F: np.ndarray, level: int = 500, seed: int = 0) -> Mesh:
