@@ -68,8 +68,11 @@ __all__ = [
 Mesh = tuple[np.ndarray, np.ndarray]
 
 #: Up to this many referenced vertices, spectral compression uses a dense full
-#: eigendecomposition (numpy.linalg.eigh, O(n³), ~8 n² bytes twice).
-DENSE_EIGH_MAX_VERTICES = 5000
+#: eigendecomposition (numpy.linalg.eigh, O(n³), ~8 n² bytes twice: 0.6 GB at 6,000).
+#: Above 5,000 so that the benchmark's models simplified to 10,000 faces (5,002
+#: vertices) take one dense solve (about a minute, memoised for every r) instead of a
+#: sparse one per r of up to 1,500 functions (several minutes each).
+DENSE_EIGH_MAX_VERTICES = 6000
 #: Above DENSE_EIGH_MAX_VERTICES, at most this many basis functions go through the sparse
 #: shift-invert eigensolver (its cost grows like n r², so large r is slow).
 SPARSE_EIGSH_MAX_R = 1500
