@@ -20,7 +20,7 @@ Negative reads — suspects that do *not* carry the mark of the key they are rea
 
 For p = 1e-1, 1e-2, 1e-3 the table gives the fraction of negatives whose false-alarm
 bound is ≤ p, with its binomial standard error sqrt(p(1−p)/n) at p (the fraction of a
-calibrated rule is ≤ p; this one, a Hoeffding bound, is far below it), and the count
+calibrated rule is ≤ p; this one, a bound, is below it), and the count
 below 1e-6 (the default limit: must be 0). Then positives: copies marked with key A
 under the SPEC §4 attacks and the issue's cases, with the statistic T, its bound and the
 paper's bit correlation. Prints Markdown; writes no file.

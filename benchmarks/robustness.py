@@ -36,6 +36,7 @@ from meshlab_filters.bench.engine import (
 from meshlab_filters.bench.models import load_model, shared_stems
 from meshlab_filters.bench.plan import json_level, level_text
 from meshlab_filters.bench.report import markdown_table, result_versions, write_csv
+from meshmark.detector import statistic_needed
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ["cow", "elephant", "decimated-max", "rocker-arm", "hand_closed", "venus-original",
@@ -131,8 +132,9 @@ def report(args: argparse.Namespace, version: str, strength: dict, calib: dict,
         f"models at full resolution, default bits (32, fewer on small meshes: the "
         f"capacity-aware defaults; `{MESSAGE}`: a 100-character message, 1,644 coded "
         f"bits). Cell: bit correlation (bit errors), the chip statistic T, then ● when "
-        f"present by the calibrated verdict (false-alarm bound exp(−T²/2) ≤ 1e-6, "
-        f"T ≥ 5.26; SPEC §3) or ○ when absent; the paper's rule is correlation ≥ 0.8. "
+        f"present by the calibrated verdict (false-alarm bound min(exp(−T²/2), "
+        f"3.178 P(η ≥ T)) ≤ 1e-6, T ≥ {statistic_needed(1e-6):.2f}; SPEC §3) or ○ when "
+        f"absent; the paper's rule is correlation ≥ 0.8. "
         f"Message keys: ✉ the message decoded with a valid CRC, ✗ it did not. "
         f"'…' = not computed yet (or the scheme cannot embed on that model), 'err' = the "
         f"attack or verify raised. "

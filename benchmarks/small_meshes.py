@@ -7,14 +7,17 @@
 
 ``table``: each model marked with the library defaults (``bits``/``band`` left to the
 capacity-aware choice) at the strength whose MRMS is ``--budget`` % of the bounding-box
-diagonal, then every SPEC §4 standard attack at its levels (simplification 10–70 %),
-verified: verdict (calibrated), statistic T, bit correlation, alignment method.
+diagonal, then every SPEC §4 standard attack at its levels (simplification 10–70 %,
+the three subdivisions; re-topology beside them), verified: verdict (calibrated),
+statistic T, bit correlation, alignment method.
 ``sweep``: explicit band:bits configurations (slots per bit from the planned band sizes)
 under the hardest of those attacks, to choose ``MIN_SLOTS_PER_BIT``.
 ``compare``: two ``table`` outputs (e.g. of the core before and after a change) side by
 side, per (model, attack, level, seed).
 ``multipart`` is ``meshmark.evaluation.synthetic.multipart_mesh()`` (50 parts, radii
-1e-3…1). Real meshes come from the shared folder (never copied). Prints markdown.
+1e-3…1); ``stem@N`` is a shared mesh simplified to N faces (as in ``meshmark bench``),
+e.g. ``stanford-bunny@3000`` (about 1,500 vertices) beside ``stanford-bunny`` (35,947)
+for part 4's aim. Real meshes come from the shared folder (never copied). Prints markdown.
 """
 
 from __future__ import annotations
@@ -30,13 +33,10 @@ import meshmark
 from meshlab_filters.attacks import run_attack
 from meshlab_filters.budget import mrms_budget
 from meshmark.evaluation.synthetic import multipart_mesh
-from meshmark.formats import load_mesh
 from meshmark.schemes import get_scheme
 from meshmark.watermark import prepare_mark
 
 MESHES_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
-FILES = {"block": "block.off", "cow": "cow.obj", "fandisk": "fandisk.obj",
-         "beetle": "beetle.obj"}
 STANDARD: list[tuple[str, Any]] = (
     [("noise", a) for a in (0.05, 0.1, 0.3, 0.5)]
     + [("smoothing", n) for n in (5, 10, 30, 50)]
@@ -45,7 +45,10 @@ STANDARD: list[tuple[str, Any]] = (
     + [("cropping", c) for c in (10, 30, 50)]
     + [("reordering", None)]
     + [("simplification", s) for s in (10, 30, 50, 70)]
+    + [("subdivision", k) for k in ("midpoint", "loop", "sqrt3")]
 )
+#: Not in the standard protocol, measured beside it (issue 11 names it for small scans).
+EXTRA: list[tuple[str, Any]] = [("retopology", 1.0)]
 HARD: list[tuple[str, Any]] = [("noise", 0.5), ("smoothing", 50), ("quantization", 7),
                                ("cropping", 50), ("simplification", 50),
                                ("simplification", 70)]
@@ -55,8 +58,10 @@ def load(model: str) -> tuple[np.ndarray, np.ndarray]:
     """(V (m, 3), F (t, 3)) of a shared mesh by stem, or the synthetic multi-part one."""
     if model == "multipart":
         return multipart_mesh()
-    m = load_mesh(MESHES_DIR / FILES.get(model, model))
-    return m.V, m.F
+    from meshlab_filters.bench import models  # a shared mesh by stem, "@N": simplified
+
+    models.MESHES_DIR = MESHES_DIR
+    return models.load_model(model)
 
 
 def marked(V: np.ndarray, F: np.ndarray, budget: float, seed: int,
@@ -89,7 +94,7 @@ def table(args: argparse.Namespace) -> None:
             note = cap.note() if cap is not None else ""
             print(f"| {model} ({len(V)} v) | marked: {key.bits} bits, band {key.band:.3g}, "
                   f"MRMS {mrms:.4f} % {note} | | {seed} | | | | | |", flush=True)
-            for attack, level in STANDARD:
+            for attack, level in STANDARD + EXTRA:
                 x = read(V, F, V_w, key, attack, level, seed)
                 print(f"| {model} | {attack} | {'' if level is None else level} | {seed} | "
                       f"{'yes' if x['present'] else '**no**'} | {x['T']:.2f} | "

@@ -2,7 +2,8 @@
 
 SPEC §3 "The verdict" (the default): a soft, chip-level statistic T of the slot readings
 against the key's ±1 signs, and ``false_alarm_bound`` — a bound on P(T ≥ t) that holds by
-construction under the null (suspect not marked with this key); present ⇔ bound ≤
+construction under the null (suspect not marked with this key: the smaller of Hoeffding's
+and Bentkus–Dzindzalieta's bounds for Rademacher sums); present ⇔ bound ≤
 ``max_false_positive`` (``DEFAULT_MAX_FALSE_POSITIVE``).
 
 SPEC §2 (the paper's protocol, kept for the paper's tables): present when corr(Ŵ, W) ≥
@@ -139,22 +140,50 @@ def chip_statistic(signs: np.ndarray, amplitudes: np.ndarray) -> float:
 
 
 _LN10 = math.log(10.0)
+#: Bentkus & Dzindzalieta, "A tight Gaussian bound for weighted sums of Rademacher random
+#: variables", Bernoulli 21(2):1231–1237, 2015: P(Σ a_u c_u ≥ x) ≤ c* P(η ≥ x) for every
+#: x when Σ a_u² ≤ 1, η ~ N(0, 1); c* = 1 / (4 P(η ≥ √2)) ≈ 3.1787 is the smallest such
+#: constant.
+GAUSSIAN_TAIL_FACTOR = 1.0 / (2.0 * math.erfc(1.0))
+#: Above this t, P(η ≥ t) is bounded by φ(t)/t (Mills' ratio) instead of erfc, which
+#: underflows near t = 38.
+_MILLS_FROM = 30.0
+
+
+def _log_gaussian_tail_bound(t: float) -> float:
+    """An upper bound on ln P(η ≥ t), η ~ N(0, 1), t > 0 (accurate to rounding below 30)."""
+    if t < _MILLS_FROM:
+        return math.log(0.5 * math.erfc(t / math.sqrt(2.0)))
+    return -0.5 * t * t - math.log(t * math.sqrt(2.0 * math.pi))
 
 
 def false_alarm_bound(statistic: float) -> tuple[float, float]:
-    """(P, log10 P): Hoeffding's bound P(T ≥ t) ≤ exp(−t²/2) for t > 0, else 1.
+    """(P, log10 P): a bound on P(T ≥ t) under the null for t > 0, else 1.
 
-    Exact for any fixed amplitudes a: Σ c_u a_u with c i.i.d. Rademacher is sub-Gaussian
-    with variance proxy Σ a_u², so P(Σ c a ≥ t ‖a‖) ≤ exp(−t²/2). Computed in log space:
-    log10 P stays finite where P itself underflows (t > 38.6 gives P = 0.0 as a float).
+    T = Σ c_u a_u / ‖a‖ with c i.i.d. Rademacher independent of the amplitudes a. Two
+    bounds hold exactly for any fixed a, and the smaller is taken: Hoeffding's
+    exp(−t²/2) (Σ c a is sub-Gaussian with variance proxy Σ a²), and Bentkus and
+    Dzindzalieta's c* P(η ≥ t), c* = :data:`GAUSSIAN_TAIL_FACTOR` ≈ 3.178, smaller for
+    t > 0.67 (4.1–4.3 times smaller near T = 5: the default limit 1e-6 asks T ≥ 4.98
+    instead of 5.26, with the same guarantee). Computed in log space: log10 P stays
+    finite where P itself underflows (t > 38).
     """
     t = float(statistic)
     if not (t > 0.0) or not math.isfinite(t):
         # t ≤ 0 (or no reading at all) is no evidence; +inf cannot come out of
         # chip_statistic, whose |T| ≤ sqrt(n)
         return 1.0, 0.0
-    log_p = -0.5 * t * t
+    log_p = min(-0.5 * t * t, math.log(GAUSSIAN_TAIL_FACTOR) + _log_gaussian_tail_bound(t))
     return math.exp(log_p), log_p / _LN10
+
+
+def statistic_needed(max_false_positive: float) -> float:
+    """The smallest t whose :func:`false_alarm_bound` is ≤ ``max_false_positive`` (0 < p < 1)."""
+    lo, hi = 0.0, 40.0
+    for _ in range(100):  # bisection: the bound falls monotonically in t
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if false_alarm_bound(mid)[0] <= max_false_positive else (mid, hi)
+    return hi
 
 
 def decision_rule(max_false_positive: float | None, threshold: float | None) -> str:

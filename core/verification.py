@@ -43,8 +43,9 @@ class VerifyResult:
     probability ≤ max_false_positive, the default) or the paper's (correlation ≥
     threshold, when ``verify`` was given a threshold).
     statistic: T, the chip-level statistic of the soft slot readings (dimensionless;
-    ≤ sqrt(sign_units)); false_alarm_probability: its bound exp(−T²/2) under the null
-    (1.0 where T ≤ 0, or where the key has no keyed signs to bound it by);
+    ≤ sqrt(sign_units)); false_alarm_probability: its bound under the null
+    (``detector.false_alarm_bound``: min(exp(−T²/2), 3.178 P(η ≥ T)); 1.0 where T ≤ 0, or
+    where the key has no keyed signs to bound it by);
     log10_false_alarm: log10 of that bound, finite where the float underflows to 0.0.
     threshold: the paper rule's correlation threshold (``DEFAULT_THRESHOLD`` when none was
     given: reported for the paper's tables, not the rule unless decision_rule says so).

@@ -13,9 +13,11 @@ import meshmark
 from meshmark import MeshmarkError
 from meshmark.defaults import DEFAULT_MAX_FALSE_POSITIVE
 from meshmark.detector import (
+    GAUSSIAN_TAIL_FACTOR,
     chip_statistic,
     decision_rule,
     false_alarm_bound,
+    statistic_needed,
 )
 from meshmark.evaluation.attacks import noise, quantization, smoothing
 from meshmark.extraction import sign_units, slot_amplitudes, slot_readings
@@ -36,8 +38,9 @@ KEPT_FIELDS = ("present", "correlation", "threshold", "bits", "bit_errors",
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 5, 8, 12])
-def test_hoeffding_bound_is_above_the_exact_tail_for_any_readings(n):
-    """For fixed amplitudes a, P(T ≥ t) over all 2^n sign vectors ≤ exp(−t²/2)."""
+def test_bound_is_above_the_exact_tail_for_any_readings(n):
+    """For fixed amplitudes a, P(T ≥ t) over all 2^n sign vectors ≤ the bound (n = 2 with
+    equal amplitudes is Bentkus–Dzindzalieta's extreme case: P(T ≥ √2) = 1/4 = c* P(η ≥ √2))."""
     rng = np.random.default_rng(n)
     signs = np.array(list(product([-1.0, 1.0], repeat=n)))
     for trial in range(6):
@@ -52,12 +55,28 @@ def test_hoeffding_bound_is_above_the_exact_tail_for_any_readings(n):
 
 def test_bound_is_computed_in_log_space_and_is_one_without_evidence():
     p, lg = false_alarm_bound(50.0)
-    assert p == 0.0  # exp(−1250) truly underflows …
-    assert lg == pytest.approx(-1250.0 / math.log(10.0))  # … its logarithm does not
+    assert p == 0.0  # the bound, below exp(−1250), truly underflows …
+    mills = math.log(GAUSSIAN_TAIL_FACTOR) - 1250.0 - math.log(50.0 * math.sqrt(2 * math.pi))
+    assert lg == pytest.approx(mills / math.log(10.0))  # … its logarithm does not
     p, lg = false_alarm_bound(10.0)
-    assert p == pytest.approx(math.exp(-50.0)) and lg == pytest.approx(-50.0 / math.log(10))
+    gauss = 0.5 * math.erfc(10.0 / math.sqrt(2.0))
+    assert p == pytest.approx(GAUSSIAN_TAIL_FACTOR * gauss) and lg == pytest.approx(
+        math.log10(GAUSSIAN_TAIL_FACTOR * gauss))
     assert false_alarm_bound(0.0) == (1.0, 0.0)
     assert false_alarm_bound(-3.0) == (1.0, 0.0)
+
+
+def test_bound_is_the_smaller_of_hoeffding_and_the_gaussian_tail_and_falls_with_t():
+    assert GAUSSIAN_TAIL_FACTOR == pytest.approx(3.1787, abs=1e-4)  # the paper: ≈ 3.178
+    assert false_alarm_bound(0.5)[0] == pytest.approx(math.exp(-0.125))  # Hoeffding's
+    t = np.linspace(0.01, 60.0, 6001)
+    lg = np.array([false_alarm_bound(x)[1] for x in t])
+    assert np.all(lg <= -0.5 * t * t / math.log(10.0) + 1e-12)
+    assert np.all(np.diff(lg) < 0)  # also across the switch to Mills' ratio at 30
+    # the default limit 1e-6 needs T ≥ 4.98 (Hoeffding alone: 5.26)
+    need = statistic_needed(1e-6)
+    assert need == pytest.approx(4.982, abs=1e-3)
+    assert false_alarm_bound(need)[0] <= 1e-6 < false_alarm_bound(need - 1e-3)[0]
 
 
 def test_statistic_is_scale_invariant_and_zero_without_readings():

@@ -12,6 +12,7 @@ import numpy as np
 
 from meshlab_filters.bench.plan import TABLES, level_text
 from meshlab_filters.bench.run import BenchRun, fpfn_rates, model_label
+from meshmark.detector import statistic_needed
 
 #: Thresholds at which false-positive / false-negative rates are tabulated.
 FPFN_THRESHOLDS = [0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
@@ -110,7 +111,8 @@ def _cell_text(rec: dict[str, Any] | None, with_ber: bool) -> str:
 #: What a table cell says (written above every table of cells).
 CELL_LEGEND = ("Cell: bit correlation (/ bit error rate in the standard table), the chip "
                "statistic T, ● present / ○ absent by the calibrated verdict (false-alarm "
-               "bound ≤ 1e-6, T ≥ 5.26; SPEC §3). The paper's rule is correlation ≥ 0.8.")
+               f"bound ≤ 1e-6, T ≥ {statistic_needed(1e-6):.2f}; SPEC §3). The paper's rule "
+               "is correlation ≥ 0.8.")
 
 
 def table_markdown(records: list[dict[str, Any]], table: str, schemes: list[str]) -> str:
