@@ -249,9 +249,10 @@ def main(argv: list[str] | None = None) -> int:
              "level": level_text(c.level), "strength": c.strength, **results.get(c, {})}
             for c in specs]
     write_csv(args.csv, recs, ["kind", "scheme", "model", "attack", "level", "strength",
-                               "correlation", "bit_errors", "present", "wrong_correlation",
-                               "wrong_present", "suspect_faces", "t_attack", "t_verify",
-                               "error"])
+                               "correlation", "bit_errors", "statistic", "log10_false_alarm",
+                               "present", "present_paper", "message_ok", "wrong_correlation",
+                               "wrong_log10_false_alarm", "wrong_present", "suspect_faces",
+                               "t_attack", "t_verify", "version", "error"])
     if bunny is not None and "t_verify" in results.get(bunny, {}):
         print(f"verify time, stanford-bunny simplified to 30 %: "
               f"{results[bunny]['t_verify']:.1f} s")
