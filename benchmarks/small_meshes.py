@@ -31,12 +31,12 @@ import numpy as np
 
 import meshmark
 from meshlab_filters.attacks import run_attack
+from meshlab_filters.bench import models
 from meshlab_filters.budget import mrms_budget
 from meshmark.evaluation.synthetic import multipart_mesh
 from meshmark.schemes import get_scheme
 from meshmark.watermark import prepare_mark
 
-MESHES_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
 STANDARD: list[tuple[str, Any]] = (
     [("noise", a) for a in (0.05, 0.1, 0.3, 0.5)]
     + [("smoothing", n) for n in (5, 10, 30, 50)]
@@ -58,10 +58,7 @@ def load(model: str) -> tuple[np.ndarray, np.ndarray]:
     """(V (m, 3), F (t, 3)) of a shared mesh by stem, or the synthetic multi-part one."""
     if model == "multipart":
         return multipart_mesh()
-    from meshlab_filters.bench import models  # a shared mesh by stem, "@N": simplified
-
-    models.MESHES_DIR = MESHES_DIR
-    return models.load_model(model)
+    return models.load_model(model)  # a shared mesh by stem; "stem@N": simplified
 
 
 def marked(V: np.ndarray, F: np.ndarray, budget: float, seed: int,
@@ -169,8 +166,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--meshes", type=Path, default=None, help="shared mesh folder")
     args = p.parse_args(argv)
     if args.meshes is not None:
-        global MESHES_DIR
-        MESHES_DIR = args.meshes
+        models.MESHES_DIR = args.meshes  # the one folder setting the loader reads
     if args.models is None:
         args.models = ["block", "cow", "multipart"] if args.mode == "table" else ["block", "cow"]
     if args.mode == "compare":
